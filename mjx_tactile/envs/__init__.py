@@ -1,0 +1,68 @@
+"""Env registry in the style of MuJoCo Playground: name -> (env class, default config)."""
+
+from typing import Any, Callable
+
+from ml_collections import config_dict
+
+from mjx_tactile.envs import peg_insertion
+
+_ENVS: dict[str, tuple[type, Callable[[], config_dict.ConfigDict]]] = {
+    "PegInsertion": (peg_insertion.PegInsertion, peg_insertion.default_config),
+}
+
+
+def registered() -> tuple[str, ...]:
+  return tuple(_ENVS)
+
+
+def _leaf_keys(cfg: config_dict.ConfigDict, prefix: str = "") -> list[str]:
+  keys = []
+  for key, value in cfg.items():
+    if isinstance(value, config_dict.ConfigDict):
+      keys += _leaf_keys(value, f"{prefix}{key}.")
+    else:
+      keys.append(f"{prefix}{key}")
+  return keys
+
+
+def apply_overrides(cfg: config_dict.ConfigDict, overrides: dict[str, Any]) -> config_dict.ConfigDict:
+  """A copy of `cfg` with `overrides` applied; keys are dotted paths (`scene.peg_size`) or
+  nested dicts. An unknown key raises ValueError listing the valid keys."""
+  cfg = config_dict.ConfigDict(cfg.to_dict())
+  flat = {}
+  def flatten(d, prefix=""):
+    for k, v in d.items():
+      if isinstance(v, dict):
+        flatten(v, f"{prefix}{k}.")
+      else:
+        flat[f"{prefix}{k}"] = v
+  flatten(overrides)
+  valid = _leaf_keys(cfg)
+  for key, value in flat.items():
+    if key not in valid:
+      raise ValueError(f"unknown config key {key!r}; valid keys: {', '.join(valid)}")
+    *parents, leaf = key.split(".")
+    node = cfg
+    for p in parents:
+      node = node[p]
+    old = node[leaf]
+    if isinstance(old, bool) and not isinstance(value, bool):
+      raise ValueError(f"config key {key!r} must be a bool, got {value!r}")
+    if isinstance(old, (int, float)) and not isinstance(old, bool):
+      if not isinstance(value, (int, float)) or isinstance(value, bool):
+        raise ValueError(f"config key {key!r} must be a number, got {value!r}")
+      value = type(old)(value) if isinstance(old, float) else value
+    node[leaf] = value
+  return cfg
+
+
+def get_default_config(name: str) -> config_dict.ConfigDict:
+  if name not in _ENVS:
+    raise ValueError(f"unknown env {name!r}; registered: {', '.join(_ENVS)}")
+  return _ENVS[name][1]()
+
+
+def make(name: str, config: config_dict.ConfigDict | None = None, **overrides):
+  """Construct env `name` from its default config (or `config`) with `overrides` applied."""
+  base = config if config is not None else get_default_config(name)
+  return _ENVS[name][0](apply_overrides(base, overrides))

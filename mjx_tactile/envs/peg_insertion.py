@@ -1,0 +1,280 @@
+"""PegInsertion: insert a compliantly grasped peg into a randomly placed, tilted hole.
+
+Action [6]: a delta end-effector pose (dx, dy, dz, d-roll, d-pitch, d-yaw) in [-1, 1],
+scaled by `action_scale` and added to the hand's position-actuator targets (the hand's
+rotation joints form an x-y-z Euler chain). One env step runs `n_substeps` physics steps.
+
+Observations (dict): `tactile` [pads, N, 3] penalty forces (F_n, F_t1, F_t2) from the JAX
+tactile proxy; `ft` [6] wrist force/torque; `ee_pose` and `gripper_pose` [7] (pos, quat wxyz);
+`audio` [frames, 64] log-mel of the last 0.5 s of hole-base contact force, when enabled.
+"""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State
+from ml_collections import config_dict
+from mujoco import mjx
+
+from mjx_tactile import audio, tactile
+from mjx_tactile.scenes import peg_insertion as scene
+
+
+def default_config() -> config_dict.ConfigDict:
+  return config_dict.create(
+      scene=scene.default_config(),
+      ctrl_dt=0.05,                 # s, policy period (20 Hz; 5-50 Hz allowed)
+      episode_length=200,           # policy steps
+      action_scale=config_dict.create(position=0.002, rotation=0.02),  # m, rad per step
+      workspace_radius=0.05,        # m, hand targets are clipped to this box around home
+      randomization=config_dict.create(
+          hole_offset_min=0.003,    # m, hole position offset magnitude, any direction
+          hole_offset_max=0.010,
+          hole_tilt_max=np.deg2rad(3.0).item(),          # rad, about a random horizontal axis
+          grasp_misalignment_max=np.deg2rad(10.0).item(),  # rad, peg yaw in the grasp plane
+      ),
+      tactile=config_dict.create(
+          normal_stiffness=2.0e4,   # N/m per taxel (TacSL penalty k_n)
+          shear_stiffness=50.0,     # N s/m per taxel (k_t, applied to slip speed)
+          friction=1.0,             # mu of the shear clip
+      ),
+      success_depth=0.015,          # m, peg tip below the hole surface
+      audio=False,
+      blowup_velocity=50.0,         # |qvel| above this ends the episode as a blow-up
+      reward_config=config_dict.create(
+          scales=config_dict.create(progress=1.0, success=10.0, blowup=-10.0),
+      ),
+  )
+
+
+def _validate(cfg: config_dict.ConfigDict) -> None:
+  if not 0.02 - 1e-9 <= cfg.ctrl_dt <= 0.2 + 1e-9:
+    raise ValueError(f"ctrl_dt must be in [0.02, 0.2] s (5 to 50 Hz), got {cfg.ctrl_dt}")
+  ratio = cfg.ctrl_dt / cfg.scene.timestep
+  if abs(ratio - round(ratio)) > 1e-6:
+    raise ValueError(f"ctrl_dt ({cfg.ctrl_dt}) must be a multiple of scene.timestep "
+                     f"({cfg.scene.timestep})")
+  r = cfg.randomization
+  if not 0 <= r.hole_offset_min <= r.hole_offset_max <= 0.02:
+    raise ValueError("randomization.hole_offset_min/max must satisfy 0 <= min <= max <= 0.02 m, "
+                     f"got {r.hole_offset_min}, {r.hole_offset_max}")
+  if not 0 <= r.hole_tilt_max <= np.deg2rad(10):
+    raise ValueError(f"randomization.hole_tilt_max must be in [0, 10 deg], got {r.hole_tilt_max} rad")
+  if not 0 <= r.grasp_misalignment_max <= np.deg2rad(20):
+    raise ValueError("randomization.grasp_misalignment_max must be in [0, 20 deg], got "
+                     f"{r.grasp_misalignment_max} rad")
+  if cfg.episode_length < 1:
+    raise ValueError(f"episode_length must be >= 1, got {cfg.episode_length}")
+  if cfg.audio and cfg.ctrl_dt > 0.5:
+    raise ValueError("audio needs ctrl_dt <= 0.5 s")
+
+
+def _rotate_inverse(quat: jax.Array, vec: jax.Array) -> jax.Array:
+  """Rotate `vec` [3] by the inverse of unit quaternion `quat` [4] (w, x, y, z)."""
+  w, u = quat[0], -quat[1:]
+  return vec + 2.0 * jnp.cross(u, jnp.cross(u, vec) + w * vec)
+
+
+def _quat_axis_angle(axis: jax.Array, angle: jax.Array) -> jax.Array:
+  return jnp.concatenate([jnp.cos(angle / 2)[None], jnp.sin(angle / 2) * axis])
+
+
+class PegInsertion(Env):
+  """Brax-compatible env: `reset(rng) -> State`, `step(state, action) -> State`."""
+
+  def __init__(self, config: config_dict.ConfigDict | None = None):
+    self._config = config if config is not None else default_config()
+    _validate(self._config)
+    cfg = self._config
+    self._mj_model = scene.load(cfg.scene)
+    self._mjx_model = mjx.put_model(self._mj_model)
+    self._n_substeps = int(round(cfg.ctrl_dt / cfg.scene.timestep))
+    self._sensors = tactile.TactileSensors(self._mj_model, ["tactile_left", "tactile_right"])
+    m = self._mj_model
+    name2id = lambda kind, name: mujoco.mj_name2id(m, kind, name)
+    # Ids are looked up once, here, never inside step.
+    self._hand_dofs = np.array([m.jnt_dofadr[name2id(mujoco.mjtObj.mjOBJ_JOINT, j)]
+                                for j in scene.HAND_JOINTS])
+    self._hand_body = name2id(mujoco.mjtObj.mjOBJ_BODY, "hand")
+    self._gripper_body = name2id(mujoco.mjtObj.mjOBJ_BODY, "gripper")
+    self._peg_tip = name2id(mujoco.mjtObj.mjOBJ_SITE, "peg_tip")
+    self._ft_adr = m.sensor_adr[name2id(mujoco.mjtObj.mjOBJ_SENSOR, "wrist_force")]
+    self._tq_adr = m.sensor_adr[name2id(mujoco.mjtObj.mjOBJ_SENSOR, "wrist_torque")]
+    self._home_ctrl = np.zeros(m.nu, np.float32)
+    self._hole_slots, self._hole_efc = self._hole_contact_slots()
+    self._hole_inner_radius = (min(cfg.scene.peg_size, scene.hole_peg_size(cfg.scene)) / 2
+                               + cfg.scene.clearance / 2)
+    self._audio_len = int(round(0.5 / cfg.scene.timestep))
+
+  def _hole_contact_slots(self):
+    """Contact slots between peg and hole geoms, and their pyramid efc rows [K, 4]."""
+    m = self._mj_model
+    data = mjx.make_data(self._mjx_model)
+    contact = data._impl.contact  # MJX keeps contacts in its implementation struct
+    hole_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "hole")
+    peg_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "peg")
+    bodies = m.geom_bodyid[np.asarray(contact.geom)]
+    slots = np.where(((bodies[:, 0] == hole_body) & (bodies[:, 1] == peg_body)) |
+                     ((bodies[:, 1] == hole_body) & (bodies[:, 0] == peg_body)))[0]
+    efc = np.asarray(contact.efc_address)[slots, None] + np.arange(4)[None]
+    return slots, efc
+
+  # -- Brax Env interface ------------------------------------------------------------
+
+  @property
+  def observation_size(self):
+    sizes = {"tactile": (2, self._sensors.num_taxels[0], 3), "ft": (6,),
+             "ee_pose": (7,), "gripper_pose": (7,)}
+    if self._config.audio:
+      sizes["audio"] = (self._audio_frames(), 64)
+    return sizes
+
+  @property
+  def action_size(self) -> int:
+    return 6
+
+  @property
+  def backend(self) -> str:
+    return "mjx"
+
+  @property
+  def mj_model(self) -> mujoco.MjModel:
+    return self._mj_model
+
+  @property
+  def mjx_model(self) -> mjx.Model:
+    return self._mjx_model
+
+  @property
+  def config(self) -> config_dict.ConfigDict:
+    return self._config
+
+  @property
+  def tactile_sensors(self) -> tactile.TactileSensors:
+    return self._sensors
+
+  @property
+  def n_substeps(self) -> int:
+    return self._n_substeps
+
+  def reset(self, rng: jax.Array) -> State:
+    r = self._config.randomization
+    k_dir, k_mag, k_tilt_axis, k_tilt, k_grasp = jax.random.split(rng, 5)
+    angle = jax.random.uniform(k_dir, (), minval=0.0, maxval=2 * jnp.pi)
+    magnitude = jax.random.uniform(k_mag, (), minval=r.hole_offset_min, maxval=r.hole_offset_max)
+    hole_pos = jnp.stack([magnitude * jnp.cos(angle), magnitude * jnp.sin(angle), 0.0])
+    tilt_dir = jax.random.uniform(k_tilt_axis, (), minval=0.0, maxval=2 * jnp.pi)
+    tilt_axis = jnp.stack([jnp.cos(tilt_dir), jnp.sin(tilt_dir), 0.0])
+    tilt = jax.random.uniform(k_tilt, (), minval=0.0, maxval=r.hole_tilt_max)
+    hole_quat = _quat_axis_angle(tilt_axis, tilt)
+    grasp_yaw = jax.random.uniform(k_grasp, (), minval=-r.grasp_misalignment_max,
+                                   maxval=r.grasp_misalignment_max)
+    ctrl = jnp.asarray(self._home_ctrl).at[10].set(grasp_yaw)  # act_grasp_ry: in the pad plane
+    m = self._mjx_model
+    data = mjx.make_data(m).replace(
+        qpos=jnp.asarray(self._mj_model.qpos0).at[self._grasp_qpos(10)].set(grasp_yaw),
+        ctrl=ctrl, mocap_pos=hole_pos[None], mocap_quat=hole_quat[None])
+    data = mjx.forward(m, data)
+    info = {
+        "hole_pos": hole_pos, "hole_quat": hole_quat, "grasp_yaw": grasp_yaw,
+        "target": ctrl[:6], "rng": rng,
+        "hole_force": jnp.zeros((self._audio_len,)),
+        "init_qpos": data.qpos, "init_ctrl": ctrl,
+        "steps": jnp.zeros((), jnp.int32),
+    }
+    obs = self._observation(data, info)
+    metrics = {"insertion_depth": jnp.zeros(()), "success": jnp.zeros(()),
+               "blowup": jnp.zeros(())}
+    return State(pipeline_state=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
+                 metrics=metrics, info=info)
+
+  def _grasp_qpos(self, actuator: int) -> int:
+    return int(self._mj_model.jnt_qposadr[self._mj_model.actuator_trnid[actuator, 0]])
+
+  def step(self, state: State, action: jax.Array) -> State:
+    cfg = self._config
+    scale = jnp.array([cfg.action_scale.position] * 3 + [cfg.action_scale.rotation] * 3)
+    delta = jnp.clip(action, -1.0, 1.0) * scale
+    lim = jnp.array([cfg.workspace_radius] * 3 + [0.5] * 3)
+    target = jnp.clip(state.info["target"] + delta, -lim, lim)
+    data = state.pipeline_state.replace(ctrl=state.pipeline_state.ctrl.at[:6].set(target))
+
+    def substep(data, _):
+      data = mjx.step(self._mjx_model, data)
+      return data, self._hole_force(data)
+
+    data, force = jax.lax.scan(substep, data, None, length=self._n_substeps)
+    hole_force = jnp.concatenate([state.info["hole_force"], force])[-self._audio_len:]
+    info = {**state.info, "target": target, "hole_force": hole_force,
+            "steps": state.info["steps"] + 1}
+
+    blowup = self._blown_up(data)
+    data = self._recover(data, info, blowup)
+    info = {**info, "target": jnp.where(blowup, info["init_ctrl"][:6], target),
+            "hole_force": jnp.where(blowup, 0.0, hole_force)}
+    obs = self._observation(data, info)
+    obs = jax.tree.map(lambda x: jnp.where(blowup, jnp.zeros_like(x), x), obs)
+
+    tip_local = self._tip_in_hole_frame(data, info)
+    depth = -tip_local[2]
+    success = self._success(tip_local)
+    terms = {"progress": jnp.clip(depth / cfg.success_depth, -1.0, 1.0),
+             "success": success.astype(jnp.float32),
+             "blowup": blowup.astype(jnp.float32)}
+    scales = cfg.reward_config.scales
+    reward = sum(terms[k] * scales[k] for k in terms)
+    reward = jnp.where(jnp.isfinite(reward), reward, scales["blowup"])
+    done = (success | blowup).astype(jnp.float32)
+    metrics = {"insertion_depth": jnp.where(blowup, 0.0, depth),
+               "success": success.astype(jnp.float32), "blowup": blowup.astype(jnp.float32)}
+    return state.replace(pipeline_state=data, obs=obs, reward=reward, done=done,
+                         metrics=metrics, info=info)
+
+  # -- pieces that compose in step ---------------------------------------------------
+
+  def _hole_force(self, data: mjx.Data) -> jax.Array:
+    """Total normal contact force between peg and hole (pyramid rows summed), N."""
+    if len(self._hole_slots) == 0:
+      return jnp.zeros(())
+    return jnp.sum(data._impl.efc_force[self._hole_efc])
+
+  def _blown_up(self, data: mjx.Data) -> jax.Array:
+    finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+    fast = jnp.max(jnp.abs(jnp.nan_to_num(data.qvel, nan=jnp.inf))) > self._config.blowup_velocity
+    return ~finite | fast
+
+  def _recover(self, data: mjx.Data, info: dict, blowup: jax.Array) -> mjx.Data:
+    """Put a blown-up env back at its reset pose so that NaNs never propagate."""
+    clean = data.replace(
+        qpos=info["init_qpos"], qvel=jnp.zeros_like(data.qvel), qacc=jnp.zeros_like(data.qacc),
+        qacc_warmstart=jnp.zeros_like(data.qacc_warmstart), ctrl=info["init_ctrl"],
+        act=jnp.zeros_like(data.act))
+    clean = mjx.forward(self._mjx_model, clean)
+    return jax.tree.map(lambda a, b: jnp.where(blowup, a, b), clean, data)
+
+  def _tip_in_hole_frame(self, data: mjx.Data, info: dict) -> jax.Array:
+    """[3] peg tip in the hole frame; z < 0 is below the hole surface, m."""
+    return _rotate_inverse(info["hole_quat"], data.site_xpos[self._peg_tip] - info["hole_pos"])
+
+  def _success(self, tip_local: jax.Array) -> jax.Array:
+    lateral = jnp.sqrt(jnp.sum(tip_local[:2] ** 2) + 1e-20)
+    return (-tip_local[2] >= self._config.success_depth) & (lateral < self._hole_inner_radius)
+
+  def _audio_frames(self) -> int:
+    return 1 + (8000 - 1024) // 160
+
+  def _observation(self, data: mjx.Data, info: dict) -> dict:
+    t = self._config.tactile
+    reading = self._sensors.read(data)
+    obs = {
+        "tactile": tactile.penalty_forces(reading, t.normal_stiffness, t.shear_stiffness, t.friction),
+        "ft": jnp.concatenate([data.sensordata[self._ft_adr:self._ft_adr + 3],
+                               data.sensordata[self._tq_adr:self._tq_adr + 3]]),
+        "ee_pose": jnp.concatenate([data.xpos[self._hand_body], data.xquat[self._hand_body]]),
+        "gripper_pose": jnp.concatenate([data.xpos[self._gripper_body],
+                                         data.xquat[self._gripper_body]]),
+    }
+    if self._config.audio:
+      obs["audio"] = audio.contact_mic(info["hole_force"], 1.0 / self._config.scene.timestep)
+    return obs
