@@ -1,0 +1,28 @@
+"""Shared, session-scoped fixtures: JAX compile time dominates CPU tests, so every
+compiled env function is built once and reused."""
+
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+import mjx_tactile  # noqa: E402
+
+TINY_ENV = {"ctrl_dt": 0.02, "episode_length": 40}
+
+
+@pytest.fixture(scope="session")
+def env():
+  return mjx_tactile.make("PegInsertion", **TINY_ENV)
+
+
+@pytest.fixture(scope="session")
+def jit_reset(env):
+  return jax.jit(env.reset)
+
+
+@pytest.fixture(scope="session")
+def jit_step(env):
+  return jax.jit(env.step)

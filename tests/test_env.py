@@ -1,0 +1,113 @@
+"""PegInsertion env: construction errors, jit smoke, blow-up recovery, rollouts."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import mjx_tactile
+from mjx_tactile.envs import peg_insertion
+
+
+def test_registry_and_overrides():
+  assert "PegInsertion" in mjx_tactile.registered()
+  cfg = mjx_tactile.get_default_config("PegInsertion")
+  assert cfg.scene.clearance == pytest.approx(0.001)
+  env = mjx_tactile.make("PegInsertion", **{"scene.peg_size": 0.015, "scene.peg_shape": "cube"})
+  assert env.config.scene.peg_size == pytest.approx(0.015)
+  assert env.mj_model.geom("peg_shaft").type == mujoco.mjtGeom.mjGEOM_BOX
+
+
+@pytest.mark.parametrize("overrides,match", [
+    ({"no_such_key": 1}, "unknown config key 'no_such_key'; valid keys: .*scene.clearance"),
+    ({"scene.clearance": -0.001}, "clearance must be >= 0"),
+    ({"scene.peg_size": 0.02, "scene.hole_peg_size": 0.015}, "wider than its hole"),
+    ({"scene.tactile_layout": "uskin", "scene.pad_half_width": 0.01}, "does not fit|pad_half_width"),
+    ({"ctrl_dt": 0.5}, r"ctrl_dt must be in \[0.02, 0.2\]"),
+    ({"ctrl_dt": 0.021}, "multiple of scene.timestep"),
+    ({"randomization.hole_offset_max": 0.05}, "hole_offset"),
+    ({"audio": 3}, "must be a bool"),
+    ({"episode_length": "long"}, "must be a number"),
+])
+def test_bad_input_names_the_field(overrides, match):
+  with pytest.raises(ValueError, match=match):
+    mjx_tactile.make("PegInsertion", **overrides)
+  with pytest.raises(ValueError, match="unknown env"):
+    mjx_tactile.make("Nope")
+
+
+def test_reset_and_step_shapes_and_finiteness(env, jit_reset, jit_step):
+  state = jit_reset(jax.random.PRNGKey(0))
+  sizes = env.observation_size
+  assert set(state.obs) == set(sizes) == {"tactile", "ft", "ee_pose", "gripper_pose"}
+  for key, shape in sizes.items():
+    chex.assert_shape(state.obs[key], shape)
+  assert sizes["tactile"] == (2, 9, 3) and env.action_size == 6
+  r = np.hypot(*np.asarray(state.info["hole_pos"][:2]))
+  assert 0.003 - 1e-7 <= r <= 0.010 + 1e-7
+  for _ in range(2):
+    state = jit_step(state, jnp.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0]))
+  chex.assert_tree_all_finite(state.obs)
+  chex.assert_tree_all_finite(state.reward)
+  # the pads grip the handle, so both pads read a normal force
+  fn = np.asarray(state.obs["tactile"][..., 0])
+  assert (fn.max(axis=1) > 0).all()
+  # the hand went down by about 2 x 2 mm
+  np.testing.assert_allclose(state.info["target"][2], -0.004, atol=1e-7)
+
+
+def test_reset_is_deterministic_in_the_key(jit_reset):
+  a, b = jit_reset(jax.random.PRNGKey(3)), jit_reset(jax.random.PRNGKey(3))
+  np.testing.assert_array_equal(a.info["hole_pos"], b.info["hole_pos"])
+  c = jit_reset(jax.random.PRNGKey(4))
+  assert not np.allclose(a.info["hole_pos"], c.info["hole_pos"])
+
+
+def test_forced_blowup_resets_cleanly(jit_reset, jit_step):
+  state = jit_reset(jax.random.PRNGKey(1))
+  data = state.pipeline_state
+  bad = state.replace(pipeline_state=data.replace(qvel=data.qvel.at[3].set(jnp.nan)))
+  out = jit_step(bad, jnp.zeros(6))
+  assert float(out.done) == 1.0 and float(out.metrics["blowup"]) == 1.0
+  chex.assert_tree_all_finite(out.obs)
+  chex.assert_tree_all_finite(out.pipeline_state.qpos)
+  assert np.isfinite(float(out.reward)) and float(out.reward) < 0
+  np.testing.assert_allclose(out.pipeline_state.qpos, state.info["init_qpos"], atol=1e-6)
+  # and it goes on stepping from there
+  after = jit_step(out, jnp.zeros(6))
+  chex.assert_tree_all_finite(after.pipeline_state.qvel)
+  assert float(after.metrics["blowup"]) == 0.0
+
+
+def test_rollout_inserts_a_centred_peg_and_auto_resets():
+  env = mjx_tactile.make("PegInsertion", ctrl_dt=0.02, **{
+      "randomization.hole_offset_min": 0.0, "randomization.hole_offset_max": 0.0,
+      "randomization.hole_tilt_max": 0.0, "randomization.grasp_misalignment_max": 0.0})
+  down = lambda obs, rng: jnp.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0])
+  batch, steps = 2, 24
+  final, traj = mjx_tactile.rollout(env, down, jax.random.PRNGKey(0), batch, steps)
+  chex.assert_shape(traj.action, (steps, batch, 6))
+  chex.assert_shape(traj.reward, (steps, batch))
+  chex.assert_shape(traj.obs["tactile"], (steps, batch, 2, 9, 3))
+  success = np.asarray(traj.metrics["success"])
+  assert success.any(axis=0).all(), "straight down into a centred hole must succeed"
+  # the step after success starts a fresh episode: the peg is back above the hole
+  t = int(np.argmax(success[:, 0]))
+  depth = np.asarray(traj.metrics["insertion_depth"])[:, 0]
+  assert depth[t] >= env.config.success_depth
+  if t + 1 < steps:
+    assert depth[t + 1] < 0
+  # insertion depth is the tip below the hole surface: start_height above it at reset, and
+  # after the first 2 mm step down the tip has moved by at most that much
+  start = -env.config.scene.start_height
+  assert start - 1e-4 <= depth[0] <= start + 0.002 + 1e-4
+
+
+def test_audio_observation_when_enabled():
+  env = mjx_tactile.make("PegInsertion", audio=True, ctrl_dt=0.02)
+  assert env.observation_size["audio"] == (44, 64)
+  state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+  chex.assert_shape(state.obs["audio"], (44, 64))
+  chex.assert_tree_all_finite(state.obs["audio"])
