@@ -119,3 +119,30 @@ def test_mjx_matches_c_mujoco_after_20_steps(shape):
   np.testing.assert_allclose(qpos[~slide], d.qpos[~slide], atol=5e-4)
   np.testing.assert_allclose(np.asarray(dx.qvel), d.qvel, rtol=0.05, atol=1.5e-2)
   np.testing.assert_allclose(np.asarray(dx.xpos), d.xpos, atol=2e-5)
+
+
+def test_soft_wrist_springs_and_their_deflection_under_contact():
+  m = scene.load(_cfg(soft_wrist=True, peg_shape="cube", peg_size=0.015))
+  k = scene.SOFT_WRIST_SPRING
+  r = scene.default_config().wrist_spring_radius
+  stiff = {m.joint(j).name: m.jnt_stiffness[j] for j in range(m.njnt)}
+  assert stiff["wrist_z"] == pytest.approx(3 * k)             # three springs in parallel
+  assert stiff["wrist_rx"] == pytest.approx(1.5 * k * r * r)  # sum k (r sin theta)^2
+  d = mujoco.MjData(m)
+  d.mocap_pos[0] = [0.006, 0.0, 0.0]   # the peg lands on the rim
+  d.ctrl[2] = -0.012
+  for _ in range(1500):
+    mujoco.mj_step(m, d)
+  peg = m.body("peg").id
+  hole = m.body("hole").id
+  force = np.zeros(6)
+  push = 0.0
+  for i in range(d.ncon):
+    c = d.contact[i]
+    bodies = {m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]}
+    if bodies == {peg, hole}:
+      mujoco.mj_contactForce(m, d, i, force)
+      push += abs(force[0] * c.frame[2])   # world-z part of the normal force
+  assert push > 2.0
+  # at rest the wrist spring carries the contact load: 3k * deflection = F
+  assert d.qpos[m.joint("wrist_z").qposadr[0]] * 3 * k == pytest.approx(push, rel=0.05)

@@ -154,7 +154,7 @@ def _prism_vertices(outline: np.ndarray, z_top: float, z_bottom: float) -> str:
   return _fmt(np.concatenate([top, bottom]))
 
 
-def _joint_block(prefix: str, axes_kind: str, stiffness, damping, armature) -> str:
+def _joint_block(prefix: str, stiffness, damping, armature) -> str:
   names = [("x", "slide", "1 0 0"), ("y", "slide", "0 1 0"), ("z", "slide", "0 0 1"),
            ("rx", "hinge", "1 0 0"), ("ry", "hinge", "0 1 0"), ("rz", "hinge", "0 0 1")]
   lines = []
@@ -162,7 +162,6 @@ def _joint_block(prefix: str, axes_kind: str, stiffness, damping, armature) -> s
     stiff = f' stiffness="{stiffness[k]:.6g}"' if stiffness is not None else ""
     lines.append(f'<joint name="{prefix}_{suffix}" type="{jtype}" axis="{axis}"{stiff} '
                  f'damping="{damping[k]:.6g}" armature="{armature[k]:.6g}"/>')
-  del axes_kind
   return "\n        ".join(lines)
 
 
@@ -210,14 +209,14 @@ def build_xml(cfg: config_dict.ConfigDict) -> str:
     # Three parallel coil springs: 3k along the axis and (assumed) 3k laterally; tilt
     # 1.5 k r^2 (three axial springs on a circle of radius r); twist 3 k r^2.
     stiff = [3 * k, 3 * k, 3 * k, 1.5 * k * r * r, 1.5 * k * r * r, 3 * k * r * r]
-    wrist = _joint_block("wrist", "", stiff, [20, 20, 20, 0.05, 0.05, 0.05],
+    wrist = _joint_block("wrist", stiff, [20, 20, 20, 0.05, 0.05, 0.05],
                          [0.02, 0.02, 0.02, 1e-4, 1e-4, 1e-4])
   else:
     wrist = ""
 
-  hand_joints = _joint_block("hand", "", None, [80, 80, 80, 2, 2, 2],
+  hand_joints = _joint_block("hand", None, [80, 80, 80, 2, 2, 2],
                              [0.0, 0.0, 0.0, 0.02, 0.02, 0.02])
-  grasp_joints = _joint_block("grasp", "", None, [30, 30, 30, 0.05, 0.05, 0.05],
+  grasp_joints = _joint_block("grasp", None, [30, 30, 30, 0.05, 0.05, 0.05],
                               [0.01, 0.01, 0.01, 1e-4, 1e-4, 1e-4])
   hand_z = home_height(cfg) + GRIPPER_BELOW_HAND
 
