@@ -111,3 +111,35 @@ def test_audio_observation_when_enabled():
   state = jax.jit(env.reset)(jax.random.PRNGKey(0))
   chex.assert_shape(state.obs["audio"], (44, 64))
   chex.assert_tree_all_finite(state.obs["audio"])
+
+
+def test_randomization_stays_in_its_ranges(env, jit_reset):
+  keys = jax.random.split(jax.random.PRNGKey(5), 64)
+  info = jax.vmap(jit_reset)(keys).info
+  r = np.hypot(info["hole_pos"][:, 0], info["hole_pos"][:, 1])
+  assert r.min() >= 0.003 - 1e-7 and r.max() <= 0.010 + 1e-7
+  tilt = 2 * np.arccos(np.clip(np.asarray(info["hole_quat"][:, 0]), -1, 1))
+  assert tilt.max() <= np.deg2rad(3.0) + 1e-6 and tilt.max() > np.deg2rad(1.0)
+  yaw = np.abs(np.asarray(info["grasp_yaw"]))
+  assert yaw.max() <= np.deg2rad(10.0) + 1e-6 and yaw.max() > np.deg2rad(5.0)
+  # directions cover the circle
+  angles = np.arctan2(info["hole_pos"][:, 1], info["hole_pos"][:, 0])
+  assert np.histogram(angles, bins=4, range=(-np.pi, np.pi))[0].min() > 0
+
+
+def test_scene_tactile_matches_c_mujoco_with_the_peg_on_the_rim(env):
+  m = env.mj_model
+  d = mujoco.MjData(m)
+  d.mocap_pos[0] = [0.006, 0.002, 0.0]
+  d.ctrl[:6] = [0.0, 0.0, -0.012, 0.03, -0.02, 0.0]
+  for _ in range(300):
+    mujoco.mj_step(m, d)
+  mujoco.mj_forward(m, d)
+  sensors = env.tactile_sensors
+  adr = m.sensor("tactile_left").adr[0]
+  n = sum(3 * k for k in sensors.num_taxels)
+  ref = d.sensordata[adr:adr + n]
+  from mujoco import mjx
+  out = jax.jit(lambda dx: sensors.sensordata(mjx.forward(env.mjx_model, dx)))(mjx.put_data(m, d))
+  assert ref[:9].max() > 3e-4   # the peg pressed into the rim tilts in the grasp
+  np.testing.assert_allclose(np.asarray(out), ref, atol=1e-5, rtol=1e-4)
