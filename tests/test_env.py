@@ -113,9 +113,12 @@ def test_audio_observation_when_enabled():
   chex.assert_tree_all_finite(state.obs["audio"])
 
 
-def test_randomization_stays_in_its_ranges(env, jit_reset):
+def test_randomization_stays_in_its_ranges():
+  unseen = mjx_tactile.make("PegInsertion", **{
+      "randomization.hole_tilt_max": float(np.deg2rad(3.0)),
+      "randomization.grasp_misalignment_max": float(np.deg2rad(10.0))})
   keys = jax.random.split(jax.random.PRNGKey(5), 64)
-  info = jax.vmap(jit_reset)(keys).info
+  info = jax.jit(jax.vmap(unseen.reset))(keys).info
   r = np.hypot(info["hole_pos"][:, 0], info["hole_pos"][:, 1])
   assert r.min() >= 0.003 - 1e-7 and r.max() <= 0.010 + 1e-7
   tilt = 2 * np.arccos(np.clip(np.asarray(info["hole_quat"][:, 0]), -1, 1))

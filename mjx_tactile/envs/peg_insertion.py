@@ -31,8 +31,10 @@ def default_config() -> config_dict.ConfigDict:
       randomization=config_dict.create(
           hole_offset_min=0.003,    # m, hole position offset magnitude, any direction
           hole_offset_max=0.010,
-          hole_tilt_max=np.deg2rad(3.0).item(),          # rad, about a random horizontal axis
-          grasp_misalignment_max=np.deg2rad(10.0).item(),  # rad, peg yaw in the grasp plane
+          # Seen conditions by default (seed 001, Table 1); the unseen ones of Table 3 are
+          # hole_tilt_max = 3 deg and grasp_misalignment_max = 10 deg.
+          hole_tilt_max=0.0,        # rad, about a random horizontal axis
+          grasp_misalignment_max=0.0,  # rad, peg rotation in the pad plane
       ),
       tactile=config_dict.create(
           normal_stiffness=2.0e4,   # N/m per taxel (TacSL penalty k_n)

@@ -1,0 +1,173 @@
+"""A tactile-guided scripted expert for PegInsertion, the way a blindfolded human inserts a
+peg (MimicTouch, seed 000, appendix G): move over the base, descend to contact, search
+with a spiral while pressing lightly, and insert once the peg drops.
+
+It senses only the wrist F/T, the tactile pads and its own hand pose. Its one piece of
+privileged knowledge is the hole position with a few millimetres of noise, as a human
+knows roughly where the hole is. Everything is a pure function of (obs, ExpertState), so
+the expert runs batched under jit (`run`).
+"""
+
+import enum
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import Env, State
+from flax import struct
+from ml_collections import config_dict
+
+
+class Phase(enum.IntEnum):
+  APPROACH = 0
+  CONTACT = 1    # contact / fit: descend until the peg touches
+  ALIGN = 2      # spiral search, pressing lightly
+  INSERT = 3
+
+
+PHASE_NAMES = tuple(p.name.lower() for p in Phase)
+
+
+def default_config() -> config_dict.ConfigDict:
+  return config_dict.create(
+      hole_noise=0.002,          # m, std of the expert's hole-position estimate (per axis)
+      hole_noise_max=0.004,      # m, clip of that error
+      approach_tolerance=0.0008,  # m, xy error below which the descent starts
+      descend_speed=0.0015,      # m per step towards the surface
+      contact_force=1.0,         # N, F/T deviation that means contact
+      contact_tactile=0.3,       # N, taxel normal-force change that means contact
+      press_depth=0.0015,        # m, hand target below the contact height while searching
+      drop_depth=0.0010,         # m, hand below the contact height: the peg fell in
+      spiral_pitch=0.0009,       # m, radial growth per turn (< the 1 mm clearance)
+      spiral_step=0.0010,        # m, arc length per step
+      spiral_max_radius=0.006,   # m, restart from the centre beyond this
+      insert_speed=0.0015,       # m per step
+  )
+
+
+@struct.dataclass
+class ExpertState:
+  phase: jax.Array          # [] int32 Phase
+  hole_estimate: jax.Array  # [2] believed hole xy, m
+  contact_z: jax.Array      # [] hand height at first contact, m
+  spiral_angle: jax.Array   # [] rad
+  ft_rest: jax.Array        # [6] F/T before any contact (tare)
+  tactile_rest: jax.Array   # [pads, N] taxel normal forces before any contact
+  target: jax.Array         # [3] hand position the expert is driving to, m
+
+
+def init(state: State, rng: jax.Array, cfg: config_dict.ConfigDict) -> ExpertState:
+  """Expert state at an env's reset: a noisy belief of where the hole is."""
+  error = jnp.clip(cfg.hole_noise * jax.random.normal(rng, (2,)),
+                   -cfg.hole_noise_max, cfg.hole_noise_max)
+  obs = state.obs
+  return ExpertState(
+      phase=jnp.array(Phase.APPROACH, jnp.int32),
+      hole_estimate=state.info["hole_pos"][:2] + error,
+      contact_z=obs["ee_pose"][2], spiral_angle=jnp.zeros(()),
+      ft_rest=obs["ft"], tactile_rest=obs["tactile"][..., 0],
+      target=obs["ee_pose"][:3])
+
+
+def _in_contact(obs, expert: ExpertState, cfg) -> jax.Array:
+  force = jnp.sqrt(jnp.sum((obs["ft"][:3] - expert.ft_rest[:3]) ** 2) + 1e-20)
+  tactile = jnp.max(jnp.abs(obs["tactile"][..., 0] - expert.tactile_rest))
+  return (force > cfg.contact_force) | (tactile > cfg.contact_tactile)
+
+
+def act(obs, expert: ExpertState, cfg: config_dict.ConfigDict, home: jax.Array
+        ) -> tuple[jax.Array, ExpertState]:
+  """Delta-position target for the hand [3] (m) and the next expert state.
+
+  `home` [3] is the hand's home position; the expert commands absolute targets and the
+  caller turns them into env actions.
+  """
+  ee = obs["ee_pose"][:3]
+  phase = expert.phase
+  xy_error = expert.hole_estimate - expert.target[:2]
+  xy_step = jnp.clip(xy_error, -cfg.descend_speed, cfg.descend_speed)
+
+  # APPROACH: over the believed hole at the home height.
+  over_hole = jnp.max(jnp.abs(expert.hole_estimate - ee[:2])) < cfg.approach_tolerance
+  approach_target = jnp.concatenate([expert.target[:2] + xy_step, home[2:3]])
+
+  # CONTACT: straight down until touch.
+  contact = _in_contact(obs, expert, cfg)
+  contact_target = jnp.concatenate([expert.target[:2], expert.target[2:3] - cfg.descend_speed])
+
+  # ALIGN: an Archimedean spiral about the belief, pressed press_depth below contact.
+  angle = expert.spiral_angle
+  radius = cfg.spiral_pitch * angle / (2 * jnp.pi)
+  d_angle = cfg.spiral_step / jnp.maximum(radius, cfg.spiral_step)
+  next_angle = jnp.where(radius > cfg.spiral_max_radius, 0.0, angle + d_angle)
+  next_radius = cfg.spiral_pitch * next_angle / (2 * jnp.pi)
+  spiral_xy = expert.hole_estimate + next_radius * jnp.stack([jnp.cos(next_angle), jnp.sin(next_angle)])
+  align_target = jnp.concatenate([spiral_xy, expert.contact_z[None] - cfg.press_depth])
+  dropped = ee[2] < expert.contact_z - cfg.drop_depth - 1e-4
+
+  # INSERT: straight down from where the peg fell in.
+  insert_target = jnp.concatenate([expert.target[:2], expert.target[2:3] - cfg.insert_speed])
+
+  targets = jnp.stack([approach_target, contact_target, align_target, insert_target])
+  next_phase = jnp.select(
+      [(phase == Phase.APPROACH) & over_hole,
+       (phase == Phase.CONTACT) & contact,
+       (phase == Phase.ALIGN) & dropped],
+      [Phase.CONTACT, Phase.ALIGN, Phase.INSERT], phase).astype(jnp.int32)
+  target = targets[phase]
+  expert = expert.replace(
+      phase=next_phase, target=target,
+      contact_z=jnp.where((phase == Phase.CONTACT) & contact, ee[2], expert.contact_z),
+      spiral_angle=jnp.where(phase == Phase.ALIGN, next_angle, expert.spiral_angle))
+  return target, expert
+
+
+@struct.dataclass
+class Demonstrations:
+  obs: dict             # each [T, B, ...]
+  action: jax.Array     # [T, B, 6] env actions in [-1, 1]
+  phase: jax.Array      # [T, B] int32 Phase
+  valid: jax.Array      # [T, B] bool: step belongs to the episode (before and at done)
+  success: jax.Array    # [B] bool
+  length: jax.Array     # [B] int32 steps up to and including success (T if none)
+  hole_pos: jax.Array   # [B, 3]
+
+
+def make_run(env: Env, cfg: config_dict.ConfigDict, batch: int, steps: int):
+  """A jitted `rng -> Demonstrations` running the expert in `batch` envs for `steps` steps.
+  An episode that succeeds (or blows up) is frozen from then on; `valid` marks its steps."""
+  scale = jnp.array([env.config.action_scale.position] * 3)
+
+  def one(rng):
+    rng_reset, rng_expert = jax.random.split(rng)
+    state = env.reset(rng_reset)
+    expert = init(state, rng_expert, cfg)
+    home = state.obs["ee_pose"][:3]
+
+    def body(carry, _):
+      state, expert, finished = carry
+      target, next_expert = act(state.obs, expert, cfg, home)
+      # env targets are hand-joint offsets from home; they move at most action_scale a step
+      delta = (target - home) - state.info["target"][:3]
+      action = jnp.concatenate([jnp.clip(delta / scale, -1.0, 1.0), jnp.zeros(3)])
+      stepped = env.step(state, action)
+      record = (state.obs, action, expert.phase, ~finished)
+      keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(finished, b, a), new, old)
+      state = keep(stepped, state)
+      expert = keep(next_expert, expert)
+      finished = finished | (stepped.done > 0)
+      return (state, expert, finished), record
+
+    (final, _, finished), (obs, action, phase, valid) = jax.lax.scan(
+        body, (state, expert, jnp.zeros((), bool)), None, length=steps)
+    success = final.metrics["success"] > 0
+    return obs, action, phase, valid, success, jnp.sum(valid).astype(jnp.int32), state.info["hole_pos"]
+
+  def run(rng):
+    out = jax.vmap(one)(jax.random.split(rng, batch))
+    obs, action, phase, valid, success, length, hole = out
+    time_major = lambda x: jnp.swapaxes(x, 0, 1)
+    return Demonstrations(obs=jax.tree.map(time_major, obs), action=time_major(action),
+                          phase=time_major(phase), valid=time_major(valid), success=success,
+                          length=length, hole_pos=hole)
+
+  return jax.jit(run)
