@@ -116,8 +116,8 @@ def read_episode(path: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     arrays = _collect(f)
     attrs = {}
     for key, value in f.attrs.items():
-      if key == "config":
-        attrs[key] = json.loads(value)
+      if isinstance(value, str) and value[:1] in "[{":
+        attrs[key] = json.loads(value)   # written as JSON by write_episode
       else:
         attrs[key] = value.item() if isinstance(value, np.generic) else value
   return arrays, attrs

@@ -24,7 +24,7 @@ from mjx_tactile.scenes import peg_insertion as scene
 def default_config() -> config_dict.ConfigDict:
   return config_dict.create(
       scene=scene.default_config(),
-      ctrl_dt=0.05,                 # s, policy period (20 Hz; 5-50 Hz allowed)
+      ctrl_dt=0.05,                 # s, policy period (20 Hz; 5-60 Hz allowed)
       episode_length=200,           # policy steps
       action_scale=config_dict.create(position=0.002, rotation=0.02),  # m, rad per step
       workspace_radius=0.05,        # m, hand targets are clipped to this box around home
@@ -41,6 +41,7 @@ def default_config() -> config_dict.ConfigDict:
           shear_stiffness=50.0,     # N s/m per taxel (k_t, applied to slip speed)
           friction=1.0,             # mu of the shear clip
       ),
+      grasp_offset=config_dict.create(x=0.0, z=0.0),  # m, peg offset in the grasp
       success_depth=0.015,          # m, peg tip below the hole surface
       audio=False,
       blowup_velocity=50.0,         # |qvel| above this ends the episode as a blow-up
@@ -51,8 +52,8 @@ def default_config() -> config_dict.ConfigDict:
 
 
 def _validate(cfg: config_dict.ConfigDict) -> None:
-  if not 0.02 - 1e-9 <= cfg.ctrl_dt <= 0.2 + 1e-9:
-    raise ValueError(f"ctrl_dt must be in [0.02, 0.2] s (5 to 50 Hz), got {cfg.ctrl_dt}")
+  if not 1 / 60 - 1e-9 <= cfg.ctrl_dt <= 0.2 + 1e-9:
+    raise ValueError(f"ctrl_dt must be in [1/60, 0.2] s (5 to 60 Hz), got {cfg.ctrl_dt}")
   ratio = cfg.ctrl_dt / cfg.scene.timestep
   if abs(ratio - round(ratio)) > 1e-6:
     raise ValueError(f"ctrl_dt ({cfg.ctrl_dt}) must be a multiple of scene.timestep "
@@ -66,6 +67,9 @@ def _validate(cfg: config_dict.ConfigDict) -> None:
   if not 0 <= r.grasp_misalignment_max <= np.deg2rad(20):
     raise ValueError("randomization.grasp_misalignment_max must be in [0, 20 deg], got "
                      f"{r.grasp_misalignment_max} rad")
+  if max(abs(cfg.grasp_offset.x), abs(cfg.grasp_offset.z)) > 0.005:
+    raise ValueError(f"grasp_offset.x and .z must be within +-0.005 m, got "
+                     f"{cfg.grasp_offset.x}, {cfg.grasp_offset.z}")
   if cfg.episode_length < 1:
     raise ValueError(f"episode_length must be >= 1, got {cfg.episode_length}")
   if cfg.audio and cfg.ctrl_dt > 0.5:
@@ -172,10 +176,13 @@ class PegInsertion(Env):
     hole_quat = _quat_axis_angle(tilt_axis, tilt)
     grasp_yaw = jax.random.uniform(k_grasp, (), minval=-r.grasp_misalignment_max,
                                    maxval=r.grasp_misalignment_max)
-    ctrl = jnp.asarray(self._home_ctrl).at[10].set(grasp_yaw)  # act_grasp_ry: in the pad plane
+    offset = self._config.grasp_offset
+    # act_grasp_x / act_grasp_z / act_grasp_ry: the grasp's offsets, all in the pad plane
+    ctrl = jnp.asarray(self._home_ctrl).at[6].set(offset.x).at[8].set(offset.z).at[10].set(grasp_yaw)
     m = self._mjx_model
     data = mjx.make_data(m).replace(
-        qpos=jnp.asarray(self._mj_model.qpos0).at[self._grasp_qpos(10)].set(grasp_yaw),
+        qpos=jnp.asarray(self._mj_model.qpos0).at[self._grasp_qpos(6)].set(offset.x)
+        .at[self._grasp_qpos(8)].set(offset.z).at[self._grasp_qpos(10)].set(grasp_yaw),
         ctrl=ctrl, mocap_pos=hole_pos[None], mocap_quat=hole_quat[None])
     data = mjx.forward(m, data)
     info = {

@@ -32,15 +32,15 @@ def default_config() -> config_dict.ConfigDict:
       hole_noise=0.002,          # m, std of the expert's hole-position estimate (per axis)
       hole_noise_max=0.004,      # m, clip of that error
       approach_tolerance=0.0008,  # m, xy error below which the descent starts
-      descend_speed=0.0015,      # m per step towards the surface
+      descend_speed=0.03,        # m/s towards the surface
       contact_force=1.0,         # N, F/T deviation that means contact
       contact_tactile=0.3,       # N, taxel normal-force change that means contact
       press_depth=0.0015,        # m, hand target below the contact height while searching
       drop_depth=0.0010,         # m, hand below the contact height: the peg fell in
       spiral_pitch=0.0009,       # m, radial growth per turn (< the 1 mm clearance)
-      spiral_step=0.0010,        # m, arc length per step
+      spiral_speed=0.02,         # m/s along the spiral
       spiral_max_radius=0.006,   # m, restart from the centre beyond this
-      insert_speed=0.0015,       # m per step
+      insert_speed=0.03,         # m/s
   )
 
 
@@ -74,17 +74,18 @@ def _in_contact(obs, expert: ExpertState, cfg) -> jax.Array:
   return (force > cfg.contact_force) | (tactile > cfg.contact_tactile)
 
 
-def act(obs, expert: ExpertState, cfg: config_dict.ConfigDict, home: jax.Array
-        ) -> tuple[jax.Array, ExpertState]:
-  """Delta-position target for the hand [3] (m) and the next expert state.
+def act(obs, expert: ExpertState, cfg: config_dict.ConfigDict, home: jax.Array,
+        dt: float) -> tuple[jax.Array, ExpertState]:
+  """Hand position target [3] (m, world) and the next expert state, for a step of `dt` s.
 
-  `home` [3] is the hand's home position; the expert commands absolute targets and the
-  caller turns them into env actions.
+  `home` [3] is the hand's home position; the caller turns targets into env actions.
   """
+  descend, insert = cfg.descend_speed * dt, cfg.insert_speed * dt
+  spiral_step = cfg.spiral_speed * dt
   ee = obs["ee_pose"][:3]
   phase = expert.phase
   xy_error = expert.hole_estimate - expert.target[:2]
-  xy_step = jnp.clip(xy_error, -cfg.descend_speed, cfg.descend_speed)
+  xy_step = jnp.clip(xy_error, -descend, descend)
 
   # APPROACH: over the believed hole at the home height.
   over_hole = jnp.max(jnp.abs(expert.hole_estimate - ee[:2])) < cfg.approach_tolerance
@@ -92,12 +93,12 @@ def act(obs, expert: ExpertState, cfg: config_dict.ConfigDict, home: jax.Array
 
   # CONTACT: straight down until touch.
   contact = _in_contact(obs, expert, cfg)
-  contact_target = jnp.concatenate([expert.target[:2], expert.target[2:3] - cfg.descend_speed])
+  contact_target = jnp.concatenate([expert.target[:2], expert.target[2:3] - descend])
 
   # ALIGN: an Archimedean spiral about the belief, pressed press_depth below contact.
   angle = expert.spiral_angle
   radius = cfg.spiral_pitch * angle / (2 * jnp.pi)
-  d_angle = cfg.spiral_step / jnp.maximum(radius, cfg.spiral_step)
+  d_angle = spiral_step / jnp.maximum(radius, spiral_step)
   next_angle = jnp.where(radius > cfg.spiral_max_radius, 0.0, angle + d_angle)
   next_radius = cfg.spiral_pitch * next_angle / (2 * jnp.pi)
   spiral_xy = expert.hole_estimate + next_radius * jnp.stack([jnp.cos(next_angle), jnp.sin(next_angle)])
@@ -105,7 +106,7 @@ def act(obs, expert: ExpertState, cfg: config_dict.ConfigDict, home: jax.Array
   dropped = ee[2] < expert.contact_z - cfg.drop_depth - 1e-4
 
   # INSERT: straight down from where the peg fell in.
-  insert_target = jnp.concatenate([expert.target[:2], expert.target[2:3] - cfg.insert_speed])
+  insert_target = jnp.concatenate([expert.target[:2], expert.target[2:3] - insert])
 
   targets = jnp.stack([approach_target, contact_target, align_target, insert_target])
   next_phase = jnp.select(
@@ -132,8 +133,15 @@ class Demonstrations:
   hole_pos: jax.Array   # [B, 3]
 
 
-def make_run(env: Env, cfg: config_dict.ConfigDict, batch: int, steps: int):
-  """A jitted `rng -> Demonstrations` running the expert in `batch` envs for `steps` steps.
+def episode_keys(seed: int, first: int, count: int) -> jax.Array:
+  """[count] keys of episodes first..first+count-1: each episode's key depends only on
+  (seed, its index), so a dataset is the same however it is cut into batches."""
+  base = jax.random.PRNGKey(seed)
+  return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(first, first + count))
+
+
+def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int):
+  """A jitted `keys [B] -> Demonstrations` running the expert in B envs for `steps` steps.
   An episode that succeeds (or blows up) is frozen from then on; `valid` marks its steps."""
   scale = jnp.array([env.config.action_scale.position] * 3)
 
@@ -145,12 +153,12 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, batch: int, steps: int):
 
     def body(carry, _):
       state, expert, finished = carry
-      target, next_expert = act(state.obs, expert, cfg, home)
+      target, next_expert = act(state.obs, expert, cfg, home, env.config.ctrl_dt)
       # env targets are hand-joint offsets from home; they move at most action_scale a step
       delta = (target - home) - state.info["target"][:3]
       action = jnp.concatenate([jnp.clip(delta / scale, -1.0, 1.0), jnp.zeros(3)])
       stepped = env.step(state, action)
-      record = (state.obs, action, expert.phase, ~finished)
+      record = ({**state.obs, "qpos": state.pipeline_state.qpos}, action, expert.phase, ~finished)
       keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(finished, b, a), new, old)
       state = keep(stepped, state)
       expert = keep(next_expert, expert)
@@ -162,8 +170,8 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, batch: int, steps: int):
     success = final.metrics["success"] > 0
     return obs, action, phase, valid, success, jnp.sum(valid).astype(jnp.int32), state.info["hole_pos"]
 
-  def run(rng):
-    out = jax.vmap(one)(jax.random.split(rng, batch))
+  def run(keys):
+    out = jax.vmap(one)(keys)
     obs, action, phase, valid, success, length, hole = out
     time_major = lambda x: jnp.swapaxes(x, 0, 1)
     return Demonstrations(obs=jax.tree.map(time_major, obs), action=time_major(action),

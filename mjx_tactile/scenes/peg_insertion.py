@@ -45,6 +45,7 @@ def default_config() -> config_dict.ConfigDict:
       pad_half_width=0.014,      # m, pad face half extent along x
       pad_half_height=0.012,     # m, pad face half extent along z
       pad_half_thickness=0.002,  # m
+      pad_friction=1.0,
       grasp_squeeze=3e-4,        # m, nominal pad penetration into the handle per side
       handle_half_height=0.012,  # m
       start_height=0.010,        # m, peg tip above the hole surface at the home pose
@@ -77,6 +78,8 @@ def validate(cfg: config_dict.ConfigDict) -> None:
                      f"got {cfg.round_segments}")
   if not 0 < cfg.grasp_squeeze <= 1.5e-3:
     raise ValueError(f"grasp_squeeze must be in (0, 0.0015] m, got {cfg.grasp_squeeze}")
+  if not 0.1 <= cfg.pad_friction <= 2.0:
+    raise ValueError(f"pad_friction must be in [0.1, 2.0], got {cfg.pad_friction}")
   if cfg.timestep <= 0 or cfg.timestep > 0.005:
     raise ValueError(f"timestep must be in (0, 0.005] s, got {cfg.timestep}")
   layout = layouts.get_layout(cfg.tactile_layout)
@@ -230,7 +233,7 @@ def build_xml(cfg: config_dict.ConfigDict) -> str:
     <geom contype="0" conaffinity="0" friction="0.6 0.005 0.0001"/>
     <default class="hole"><geom conaffinity="{_HOLE_BIT}" solref="0.005 1" solimp="0.95 0.99 0.001" rgba="0.55 0.55 0.6 1"/></default>
     <default class="shaft"><geom contype="{_HOLE_BIT}" solref="0.005 1" solimp="0.95 0.99 0.001" density="7800" rgba="0.8 0.7 0.3 1"/></default>
-    <default class="pad"><geom contype="{_PAD_BIT}" friction="1.0 0.005 0.0001" solref="0.005 1" rgba="0.2 0.2 0.25 1"/></default>
+    <default class="pad"><geom contype="{_PAD_BIT}" friction="{cfg.pad_friction:.6g} 0.005 0.0001" solref="0.005 1" rgba="0.2 0.2 0.25 1"/></default>
     <default class="taxels"><geom type="mesh" mass="0" group="3" rgba="0.9 0.2 0.2 0.6"/></default>
   </default>
   <asset>
