@@ -1,7 +1,7 @@
 """Generate scripted-expert demonstrations, or validate a dataset.
 
   python -m mjx_tactile.demos --env PegInsertion --episodes 300 --embodiment demonstrator --out data/peg
-  python -m mjx_tactile.demos --validate data/peg
+  python -m mjx_tactile.demos --validate data/peg [--lerobot data/peg_lerobot]
 
 Writes one HDF5 file per episode (README: dataset format), `metadata.json`,
 `summary.json` (success rate, lengths, steps to success) and `summary.png`.
@@ -20,7 +20,9 @@ from tqdm import tqdm
 from mjx_tactile import embodiment as embodiments
 from mjx_tactile import envs
 from mjx_tactile.datasets import episodes as episode_files
+from mjx_tactile.datasets import lerobot
 from mjx_tactile.datasets import recording
+from mjx_tactile.datasets import replay as replay_lib
 from mjx_tactile.experts import peg_insertion as expert
 
 
@@ -38,8 +40,10 @@ def _parse_set(pairs):
 
 
 def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int, seed: int,
-             overrides: dict, expert_overrides: dict, progress: bool = True) -> dict:
-  """Record `episodes` expert demonstrations into `out`; returns the summary."""
+             overrides: dict, expert_overrides: dict, progress: bool = True,
+             replay: bool = False) -> dict:
+  """Record `episodes` expert demonstrations into `out`; returns the summary. With
+  `replay`, also replays them open loop on the robot embodiment (the embodiment gap)."""
   body = embodiments.get(body_name)
   env = envs.make(env_name, **{**body.env_overrides, **overrides})
   cfg = envs.apply_overrides(expert.default_config(), expert_overrides)
@@ -79,6 +83,13 @@ def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int,
       "steps_to_success_mean": float(lengths[successes].mean()) if successes.any() else None,
       "seconds": seconds, "device": str(jax.devices()[0]),
   }
+  if replay:
+    t1 = time.perf_counter()
+    recorded = [episode_files.read_episode(p) for p in episode_files.episode_files(out)]
+    replayed = replay_lib.replay_success(recorded, demonstrator_name=body.name)
+    summary["replay_on_robot_success_rate"] = float(replayed.mean())
+    summary["gap_success_loss"] = float(successes.mean() - replayed.mean())
+    summary["replay_seconds"] = time.perf_counter() - t1
   with open(os.path.join(out, "summary.json"), "w") as f:
     json.dump(summary, f, indent=2)
   _plot(examples, os.path.join(out, "summary.png"), env.config.ctrl_dt)
@@ -124,21 +135,31 @@ def main(argv=None) -> int:
                       help="env config overrides, e.g. scene.peg_size=0.015")
   parser.add_argument("--expert", nargs="*", default=[], metavar="KEY=VALUE",
                       help="expert config overrides, e.g. hole_noise=0")
+  parser.add_argument("--replay", action="store_true",
+                      help="replay the demos open loop on the robot and report the success lost")
   parser.add_argument("--validate", metavar="DIR", help="check a dataset and report every problem")
+  parser.add_argument("--lerobot", metavar="OUT",
+                      help="export the dataset (--out, or --validate DIR) to LeRobot v3.0 in OUT")
   args = parser.parse_args(argv)
   if args.validate:
     problems = episode_files.validate_dataset(args.validate)
     for p in problems:
       print(p)
     print(f"{args.validate}: {'valid' if not problems else f'{len(problems)} problem(s)'}")
+    if args.lerobot and not problems:
+      lerobot.export(args.validate, args.lerobot)
+      print(f"LeRobot v3.0 export written to {args.lerobot}")
     return 1 if problems else 0
   if not args.out:
     parser.error("--out is required (or --validate DIR)")
   if args.episodes < 1 or args.batch < 1:
     parser.error("--episodes and --batch must be >= 1")
   summary = generate(args.env, args.episodes, args.embodiment, args.out, args.batch, args.seed,
-                     _parse_set(args.set), _parse_set(args.expert))
+                     _parse_set(args.set), _parse_set(args.expert), replay=args.replay)
   print(json.dumps(summary, indent=2))
+  if args.lerobot:
+    lerobot.export(args.out, args.lerobot)
+    print(f"LeRobot v3.0 export written to {args.lerobot}")
   return 0
 
 

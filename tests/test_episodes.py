@@ -120,3 +120,33 @@ def test_index_statistics_and_validation(tmp_path):
   assert any("does not list episode_002.hdf5" in p for p in problems)
   assert any("episode_002.hdf5: /observations/ft holds NaN" in p for p in problems)
   assert ep.validate_dataset(str(tmp_path / "nope")) == [f"{tmp_path / 'nope'}: no such dataset directory"]
+
+
+def test_lerobot_export_round_trips(tmp_path):
+  import pyarrow.parquet as pq
+  from mjx_tactile.datasets import lerobot
+  rng = np.random.default_rng(2)
+  eps = [_episode(t, rng) for t in (5, 8)]
+  src = tmp_path / "src"
+  for i, e in enumerate(eps):
+    ep.write_episode(str(src / f"episode_{i:03d}.hdf5"), e, dict(ATTRS, success=bool(i)))
+  out = tmp_path / "lerobot"
+  info = lerobot.export(str(src), str(out))
+  assert info["codebase_version"] == "v3.0" and info["total_frames"] == 13
+  assert info["features"]["observation.tactile.left"]["shape"] == [36]
+  data = pq.read_table(out / "data/chunk-000/file-000.parquet").to_pydict()
+  assert data["episode_index"] == [0] * 5 + [1] * 8
+  assert data["frame_index"][5:8] == [0, 1, 2]
+  np.testing.assert_allclose(np.array(data["action"][5:]), eps[1]["action"], rtol=1e-6)
+  np.testing.assert_allclose(np.array(data["observation.tactile.right"][:5]),
+                             eps[0]["observations/tactile"]["right"].reshape(5, -1), rtol=1e-6)
+  np.testing.assert_allclose(data["timestamp"][5:7], [0.0, 1 / ATTRS["fps"]], rtol=1e-6)
+  assert data["next.success"][-1] and not data["next.success"][4]
+  episodes = pq.read_table(out / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+  assert [(e["dataset_from_index"], e["dataset_to_index"]) for e in episodes] == [(0, 5), (5, 13)]
+  tasks = pq.read_table(out / "meta/tasks.parquet").to_pydict()
+  assert tasks["task"] == [lerobot.TASK]
+  with open(out / "meta/stats.json") as f:
+    stats = json.load(f)
+  ft = np.concatenate([e["observations/ft"] for e in eps])
+  np.testing.assert_allclose(stats["observation.ft"]["mean"], ft.mean(0), rtol=1e-5, atol=1e-6)

@@ -1,0 +1,111 @@
+"""The scripted expert and the demonstrations CLI."""
+
+import os
+
+import h5py
+import numpy as np
+import pytest
+
+from mjx_tactile import demos
+from mjx_tactile import embodiment as embodiments
+from mjx_tactile.datasets import episodes as ep
+from mjx_tactile.datasets import recording
+
+SHORT = {"episode_length": 120}
+EXACT = {"hole_noise": 0.0}
+
+
+@pytest.fixture(scope="module")
+def robot_dataset(tmp_path_factory):
+  out = str(tmp_path_factory.mktemp("robot"))
+  summary = demos.generate("PegInsertion", 4, "robot", out, batch=4, seed=7,
+                           overrides=SHORT, expert_overrides=EXACT, progress=False)
+  return out, summary
+
+
+def test_expert_succeeds_with_zero_uncertainty(robot_dataset):
+  out, summary = robot_dataset
+  assert summary["success_rate"] >= 0.75
+  assert ep.validate_dataset(out) == []
+  for path in ep.episode_files(out):
+    arrays, attrs = ep.read_episode(path)
+    phase = arrays["phase"]
+    assert np.all(np.diff(phase) >= 0), "phases only move forward"
+    assert phase[0] == 0 and attrs["embodiment"] == "robot"
+    if attrs["success"]:
+      assert len(phase) < SHORT["episode_length"]
+  with open(os.path.join(out, "summary.json")) as f:
+    assert '"success_rate"' in f.read()
+  assert os.path.getsize(os.path.join(out, "summary.png")) > 10_000
+
+
+def test_generation_is_deterministic_given_a_seed(robot_dataset, tmp_path):
+  out, _ = robot_dataset
+  # the same seed in batches of 2 instead of 4 gives the same episodes
+  demos.generate("PegInsertion", 4, "robot", str(tmp_path), batch=2, seed=7,
+                 overrides=SHORT, expert_overrides=EXACT, progress=False)
+  for a, b in zip(ep.episode_files(out), ep.episode_files(str(tmp_path))):
+    arrays_a, _ = ep.read_episode(a)
+    arrays_b, _ = ep.read_episode(b)
+    assert arrays_a.keys() == arrays_b.keys()
+    for key in arrays_a:
+      np.testing.assert_allclose(arrays_a[key], arrays_b[key], atol=1e-6, err_msg=key)
+
+
+def test_validate_cli_reports_every_problem(robot_dataset, tmp_path, capsys):
+  out, _ = robot_dataset
+  assert demos.main(["--validate", out]) == 0
+  broken = tmp_path / "broken"
+  broken.mkdir()
+  for name in os.listdir(out):
+    with open(os.path.join(out, name), "rb") as src, open(broken / name, "wb") as dst:
+      dst.write(src.read())
+  with h5py.File(broken / "episode_00001.hdf5", "r+") as f:
+    del f["observations/ft"]
+  os.remove(broken / "episode_00002.hdf5")
+  assert demos.main(["--validate", str(broken)]) == 1
+  printed = capsys.readouterr().out
+  assert "episode_00001.hdf5: missing key /observations/ft" in printed
+  assert "lists episode_00002.hdf5, which is missing" in printed
+  with pytest.raises(SystemExit):
+    demos.main(["--episodes", "2"])   # no --out
+
+
+def test_tracking_noise_and_held_tactile_frames():
+  body = embodiments.get("demonstrator")
+  poses = np.zeros((2000, 7))
+  noisy = recording.tracking_noise(poses, body, np.random.default_rng(0))
+  jitter = noisy[:, :3]
+  inliers = np.abs(jitter).max(1) < 5 * body.pose_noise
+  assert abs(jitter[inliers].std() - body.pose_noise) < 0.1 * body.pose_noise
+  assert 0.5 * body.outlier_prob < (~inliers).mean() < 2 * body.outlier_prob
+  np.testing.assert_array_equal(noisy[:, 3:], 0.0)
+  assert recording.tracking_noise(poses, embodiments.get("robot"), None) is poses
+  held = recording.hold(np.arange(7), 2)
+  np.testing.assert_array_equal(held, [0, 0, 2, 2, 4, 4, 6])
+  with pytest.raises(ValueError, match="embodiment must be one of"):
+    embodiments.get("human")
+
+
+def test_replay_actions_hand_computed():
+  from mjx_tactile.datasets import replay
+  fps, speed = 60.0, 0.01                       # 10 mm/s straight down
+  t = np.arange(121) / fps
+  poses = np.zeros((121, 7))
+  poses[:, 2] = 0.1 - speed * t
+  demo, robot = embodiments.get("demonstrator"), embodiments.get("robot")
+  home = np.array([0.0, 0.0, 0.1])
+  actions = replay.replay_actions(poses, fps, home, scale=0.01, demonstrator=demo, robot=robot)
+  assert actions.shape == (11, 6)               # 2 s at 5 Hz
+  # first action: to the retargeted start, offset by the demonstrator's grasp (z -3 mm)
+  np.testing.assert_allclose(actions[0, :3] * 0.01, [0.001, 0.0, -0.003], atol=1e-4)
+  # then 2 mm per 0.2 s step, down: actions of -0.2 (the low-pass settles from rest)
+  np.testing.assert_allclose(actions[4:, 2], -0.2, atol=0.01)
+
+
+def test_replaying_robot_demos_on_the_robot_loses_little(robot_dataset):
+  from mjx_tactile.datasets import replay
+  out, summary = robot_dataset
+  recorded = [ep.read_episode(p) for p in ep.episode_files(out)]
+  success = replay.replay_success(recorded, demonstrator_name="robot")
+  assert success.mean() >= summary["success_rate"] - 0.25
