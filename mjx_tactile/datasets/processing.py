@@ -96,10 +96,12 @@ def lowpass(x: np.ndarray, cutoff: float = 2.0, fs: float = 5.0, order: int = 1,
   return y
 
 
-def process_poses(poses: np.ndarray, fs: float = 5.0, cutoff: float = 2.0) -> np.ndarray:
+def process_poses(poses: np.ndarray, fs: float = 5.0, cutoff: float = 2.0,
+                  zero_phase: bool = True) -> np.ndarray:
   """Poses [T, D] at `fs` (already aligned): delta outliers replaced, then low-passed.
-  Returns poses [T, D] rebuilt from the cleaned deltas."""
+  Returns poses [T, D] rebuilt from the cleaned deltas. Offline, the filter runs forward
+  and back by default (zero phase), so the cleaned trajectory does not lag the recording."""
   poses = np.asarray(poses, np.float64)
   delta = replace_outliers(np.diff(poses, axis=0))
   cleaned = np.concatenate([poses[:1], poses[:1] + np.cumsum(delta, axis=0)], axis=0)
-  return lowpass(cleaned, cutoff, fs)
+  return lowpass(cleaned, cutoff, fs, zero_phase=zero_phase)

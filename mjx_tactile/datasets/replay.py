@@ -36,6 +36,9 @@ def replay_actions(ee_pose: np.ndarray, fps: float, home: np.ndarray, scale: flo
   times = np.arange(len(ee_pose)) / fps
   _, aligned = processing.align_to_rate(times, ee_pose[:, :3], REPLAY_RATE)
   cleaned = processing.process_poses(aligned, fs=REPLAY_RATE)
+  # the 5 Hz grid can stop short of the last frame: end where the demonstration ended
+  final = processing.replace_outliers(ee_pose[:, :3])[-1:]
+  cleaned = np.concatenate([cleaned, final])
   targets = retarget(cleaned, demonstrator, robot) - home   # hand-joint offsets from home
   deltas = np.diff(np.concatenate([np.zeros((1, 3)), targets]), axis=0)
   actions = np.zeros((len(deltas), 6))

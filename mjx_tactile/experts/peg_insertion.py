@@ -41,6 +41,7 @@ def default_config() -> config_dict.ConfigDict:
       spiral_speed=0.02,         # m/s along the spiral
       spiral_max_radius=0.006,   # m, restart from the centre beyond this
       insert_speed=0.03,         # m/s
+      hold_time=0.25,            # s of pushing recorded after the insertion succeeds
   )
 
 
@@ -127,9 +128,9 @@ class Demonstrations:
   obs: dict             # each [T, B, ...]
   action: jax.Array     # [T, B, 6] env actions in [-1, 1]
   phase: jax.Array      # [T, B] int32 Phase
-  valid: jax.Array      # [T, B] bool: step belongs to the episode (before and at done)
+  valid: jax.Array      # [T, B] bool: step belongs to the episode
   success: jax.Array    # [B] bool
-  length: jax.Array     # [B] int32 steps up to and including success (T if none)
+  length: jax.Array     # [B] int32 steps: to success plus hold_time (T if no success)
   hole_pos: jax.Array   # [B, 3]
 
 
@@ -142,7 +143,7 @@ def episode_keys(seed: int, first: int, count: int) -> jax.Array:
 
 def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int):
   """A jitted `keys [B] -> Demonstrations` running the expert in B envs for `steps` steps.
-  An episode that succeeds (or blows up) is frozen from then on; `valid` marks its steps."""
+  An episode is frozen `hold_time` after it succeeds, or at a blow-up; `valid` marks its steps."""
   scale = jnp.array([env.config.action_scale.position] * 3)
 
   def one(rng):
@@ -151,8 +152,10 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int):
     expert = init(state, rng_expert, cfg)
     home = state.obs["ee_pose"][:3]
 
+    hold_steps = int(round(cfg.hold_time / env.config.ctrl_dt))
+
     def body(carry, _):
-      state, expert, finished = carry
+      state, expert, finished, succeeded, since_success = carry
       target, next_expert = act(state.obs, expert, cfg, home, env.config.ctrl_dt)
       # env targets are hand-joint offsets from home; they move at most action_scale a step
       delta = (target - home) - state.info["target"][:3]
@@ -162,12 +165,16 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int):
       keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(finished, b, a), new, old)
       state = keep(stepped, state)
       expert = keep(next_expert, expert)
-      finished = finished | (stepped.done > 0)
-      return (state, expert, finished), record
+      # after success the expert keeps pushing for hold_time, as a person stops only once
+      # the peg is felt home; a blow-up ends the episode at once
+      succeeded = succeeded | (~finished & (stepped.metrics["success"] > 0))
+      since_success = jnp.where(succeeded, since_success + 1, 0)
+      finished = finished | (stepped.metrics["blowup"] > 0) | (since_success > hold_steps)
+      return (state, expert, finished, succeeded, since_success), record
 
-    (final, _, finished), (obs, action, phase, valid) = jax.lax.scan(
-        body, (state, expert, jnp.zeros((), bool)), None, length=steps)
-    success = final.metrics["success"] > 0
+    init_carry = (state, expert, jnp.zeros((), bool), jnp.zeros((), bool), jnp.zeros((), jnp.int32))
+    (_, _, _, success, _), (obs, action, phase, valid) = jax.lax.scan(
+        body, init_carry, None, length=steps)
     return obs, action, phase, valid, success, jnp.sum(valid).astype(jnp.int32), state.info["hole_pos"]
 
   def run(keys):
