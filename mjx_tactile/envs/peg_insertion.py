@@ -100,7 +100,7 @@ class PegInsertion(Env):
     m = self._mj_model
     name2id = lambda kind, name: mujoco.mj_name2id(m, kind, name)
     # Ids are looked up once, here, never inside step.
-    self._hand_dofs = np.array([m.jnt_dofadr[name2id(mujoco.mjtObj.mjOBJ_JOINT, j)]
+    self._hand_ctrl = np.array([name2id(mujoco.mjtObj.mjOBJ_ACTUATOR, f"act_{j}")
                                 for j in scene.HAND_JOINTS])
     self._hand_body = name2id(mujoco.mjtObj.mjOBJ_BODY, "hand")
     self._gripper_body = name2id(mujoco.mjtObj.mjOBJ_BODY, "gripper")
@@ -108,6 +108,10 @@ class PegInsertion(Env):
     self._ft_adr = m.sensor_adr[name2id(mujoco.mjtObj.mjOBJ_SENSOR, "wrist_force")]
     self._tq_adr = m.sensor_adr[name2id(mujoco.mjtObj.mjOBJ_SENSOR, "wrist_torque")]
     self._home_ctrl = np.zeros(m.nu, np.float32)
+    grasp = {j: name2id(mujoco.mjtObj.mjOBJ_ACTUATOR, f"act_{j}") for j in scene.GRASP_JOINTS}
+    # grasp offsets in the pad plane: along x, along z, and the rotation about the pad normal
+    self._grasp_ctrl = np.array([grasp["grasp_x"], grasp["grasp_z"], grasp["grasp_ry"]])
+    self._grasp_qpos = np.array([m.jnt_qposadr[m.actuator_trnid[a, 0]] for a in self._grasp_ctrl])
     self._hole_slots, self._hole_efc = self._hole_contact_slots()
     self._hole_inner_radius = (min(cfg.scene.peg_size, scene.hole_peg_size(cfg.scene)) / 2
                                + cfg.scene.clearance / 2)
@@ -177,17 +181,16 @@ class PegInsertion(Env):
     grasp_yaw = jax.random.uniform(k_grasp, (), minval=-r.grasp_misalignment_max,
                                    maxval=r.grasp_misalignment_max)
     offset = self._config.grasp_offset
-    # act_grasp_x / act_grasp_z / act_grasp_ry: the grasp's offsets, all in the pad plane
-    ctrl = jnp.asarray(self._home_ctrl).at[6].set(offset.x).at[8].set(offset.z).at[10].set(grasp_yaw)
+    grasp = jnp.stack([jnp.asarray(offset.x), jnp.asarray(offset.z), grasp_yaw])
+    ctrl = jnp.asarray(self._home_ctrl).at[self._grasp_ctrl].set(grasp)
     m = self._mjx_model
     data = mjx.make_data(m).replace(
-        qpos=jnp.asarray(self._mj_model.qpos0).at[self._grasp_qpos(6)].set(offset.x)
-        .at[self._grasp_qpos(8)].set(offset.z).at[self._grasp_qpos(10)].set(grasp_yaw),
+        qpos=jnp.asarray(self._mj_model.qpos0).at[self._grasp_qpos].set(grasp),
         ctrl=ctrl, mocap_pos=hole_pos[None], mocap_quat=hole_quat[None])
     data = mjx.forward(m, data)
     info = {
         "hole_pos": hole_pos, "hole_quat": hole_quat, "grasp_yaw": grasp_yaw,
-        "target": ctrl[:6], "rng": rng,
+        "target": ctrl[self._hand_ctrl], "rng": rng,
         "hole_force": jnp.zeros((self._audio_len,)),
         "init_qpos": data.qpos, "init_ctrl": ctrl,
         "steps": jnp.zeros((), jnp.int32),
@@ -198,16 +201,13 @@ class PegInsertion(Env):
     return State(pipeline_state=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
                  metrics=metrics, info=info)
 
-  def _grasp_qpos(self, actuator: int) -> int:
-    return int(self._mj_model.jnt_qposadr[self._mj_model.actuator_trnid[actuator, 0]])
-
   def step(self, state: State, action: jax.Array) -> State:
     cfg = self._config
     scale = jnp.array([cfg.action_scale.position] * 3 + [cfg.action_scale.rotation] * 3)
     delta = jnp.clip(action, -1.0, 1.0) * scale
     lim = jnp.array([cfg.workspace_radius] * 3 + [0.5] * 3)
     target = jnp.clip(state.info["target"] + delta, -lim, lim)
-    data = state.pipeline_state.replace(ctrl=state.pipeline_state.ctrl.at[:6].set(target))
+    data = state.pipeline_state.replace(ctrl=state.pipeline_state.ctrl.at[self._hand_ctrl].set(target))
 
     def substep(data, _):
       data = mjx.step(self._mjx_model, data)
@@ -220,7 +220,7 @@ class PegInsertion(Env):
 
     blowup = self._blown_up(data)
     data = self._recover(data, info, blowup)
-    info = {**info, "target": jnp.where(blowup, info["init_ctrl"][:6], target),
+    info = {**info, "target": jnp.where(blowup, info["init_ctrl"][self._hand_ctrl], target),
             "hole_force": jnp.where(blowup, 0.0, hole_force)}
     obs = self._observation(data, info)
     obs = jax.tree.map(lambda x: jnp.where(blowup, jnp.zeros_like(x), x), obs)

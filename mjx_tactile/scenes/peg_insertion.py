@@ -183,6 +183,18 @@ HAND_JOINTS = ("hand_x", "hand_y", "hand_z", "hand_rx", "hand_ry", "hand_rz")
 GRASP_JOINTS = ("grasp_x", "grasp_y", "grasp_z", "grasp_rx", "grasp_ry", "grasp_rz")
 
 
+HAND_GAINS = (3000.0,) * 3 + (30.0,) * 3      # N/m, N m/rad: the hand's impedance
+GRASP_GAINS = (5000.0,) * 3 + (5.0,) * 3      # the compliant grasp, gel-pad-like
+
+
+def _actuators() -> str:
+  """Position actuators: hand joints (actions move their targets), then grasp joints
+  (springs whose targets are the grasp offset)."""
+  lines = [f'<position name="act_{j}" joint="{j}" kp="{kp:g}"/>'
+           for j, kp in zip(HAND_JOINTS + GRASP_JOINTS, HAND_GAINS + GRASP_GAINS)]
+  return "\n    ".join(lines)
+
+
 def build_xml(cfg: config_dict.ConfigDict) -> str:
   """The MJCF of the scene described by `cfg` (validated first)."""
   validate(cfg)
@@ -268,18 +280,7 @@ def build_xml(cfg: config_dict.ConfigDict) -> str:
     </body>
   </worldbody>
   <actuator>
-    <position name="act_hand_x" joint="hand_x" kp="3000"/>
-    <position name="act_hand_y" joint="hand_y" kp="3000"/>
-    <position name="act_hand_z" joint="hand_z" kp="3000"/>
-    <position name="act_hand_rx" joint="hand_rx" kp="30"/>
-    <position name="act_hand_ry" joint="hand_ry" kp="30"/>
-    <position name="act_hand_rz" joint="hand_rz" kp="30"/>
-    <position name="act_grasp_x" joint="grasp_x" kp="5000"/>
-    <position name="act_grasp_y" joint="grasp_y" kp="5000"/>
-    <position name="act_grasp_z" joint="grasp_z" kp="5000"/>
-    <position name="act_grasp_rx" joint="grasp_rx" kp="5"/>
-    <position name="act_grasp_ry" joint="grasp_ry" kp="5"/>
-    <position name="act_grasp_rz" joint="grasp_rz" kp="5"/>
+    {_actuators()}
   </actuator>
   <sensor>
     <tactile name="tactile_left" geom="taxels_left" mesh="plate_left"/>
