@@ -1,0 +1,76 @@
+"""train.masked_encoder: learning, exact resume, and the errors a user meets."""
+
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from configs import masked_encoder as config_file
+from mjx_tactile.datasets import episodes as ep
+from train import masked_encoder as job
+
+
+def _dataset(path, episodes=5, t=12):
+  rng = np.random.default_rng(0)
+  for e in range(episodes):
+    phase = np.linspace(0, 3, t)[:, None]
+    action = np.tile(np.sin(phase + e), (1, 6))
+    tactile = np.concatenate([np.zeros((t, 9, 1)), np.repeat(np.cos(phase + e)[:, None], 9, 1)
+                              + 0.01 * rng.normal(size=(t, 9, 3))], axis=-1)
+    ep.write_episode(str(path / f"episode_{e:05d}.hdf5"), {
+        "observations/qpos": rng.normal(size=(t, 12)),
+        "observations/ee_pose": rng.normal(size=(t, 7)),
+        "observations/gripper_pose": rng.normal(size=(t, 7)),
+        "observations/ft": rng.normal(size=(t, 6)),
+        "observations/tactile": {"left": tactile, "right": tactile},
+        "action": action, "phase": np.zeros(t, np.int32)},
+        {"scene": "PegInsertion", "config": {}, "embodiment": "robot", "seed": 0,
+         "success": True, "fps": 20.0})
+
+
+def _config(data, workdir, epochs):
+  cfg = config_file.get_config()
+  cfg.data_dir, cfg.workdir, cfg.epochs = str(data), str(workdir), epochs
+  cfg.model.update(content_dim=24, spatial_dim=8, layers=1, heads=2, ffn_dim=32, window=4)
+  cfg.batch_size, cfg.log_every, cfg.checkpoint_every = 8, 2, 3
+  cfg.learning_rate = 3e-3
+  return cfg
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+  path = tmp_path_factory.mktemp("episodes")
+  _dataset(path)
+  return path
+
+
+def test_resume_is_bit_identical_and_loss_decreases(data, tmp_path):
+  full, state_full = job.train_and_evaluate(_config(data, tmp_path / "a", 6), progress=False)
+  # an interrupted run: 2 epochs, then resumed to 6
+  job.train_and_evaluate(_config(data, tmp_path / "b", 2), progress=False)
+  resumed, state_resumed = job.train_and_evaluate(_config(data, tmp_path / "b", 6), progress=False)
+  assert resumed["step"] == full["step"]
+  for a, b in zip(jax.tree.leaves(state_full.params), jax.tree.leaves(state_resumed.params)):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  for a, b in zip(jax.tree.leaves(state_full.opt_state), jax.tree.leaves(state_resumed.opt_state)):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  rows = open(tmp_path / "a" / "metrics.csv").read().splitlines()
+  losses = [float(r.split(",")[2]) for r in rows[1:]]
+  assert losses[-1] < losses[0]
+  assert os.path.exists(tmp_path / "a" / "config.json")
+  assert os.listdir(tmp_path / "a" / "tensorboard")
+
+
+def test_checkpoint_of_another_config_is_refused(data, tmp_path):
+  job.train_and_evaluate(_config(data, tmp_path, 1), progress=False)
+  other = _config(data, tmp_path, 2)
+  other.model.layers = 2
+  with pytest.raises(ValueError, match="model.layers: checkpoint 1, config 2"):
+    job.train_and_evaluate(other, progress=False)
+
+
+def test_missing_dataset_says_how_to_make_one(tmp_path):
+  cfg = _config(tmp_path / "nowhere", tmp_path / "run", 1)
+  with pytest.raises(FileNotFoundError, match="python -m mjx_tactile.demos"):
+    job.train_and_evaluate(cfg, progress=False)

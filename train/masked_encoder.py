@@ -1,0 +1,201 @@
+"""Train TaMeSo-bot's masked trajectory encoder on recorded demonstrations.
+
+  python -m train.masked_encoder --config=configs/masked_encoder.py --config.epochs=5
+
+The run directory (`config.workdir`) holds config.json, metrics.csv, TensorBoard events
+and orbax checkpoints. Rerunning with the same workdir resumes exactly: params, optimizer
+state and step are restored, the mask and dropout keys are functions of (seed, step), and
+the data order of (seed, epoch), so a resumed run equals an uninterrupted one bit for bit.
+"""
+
+import csv
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import orbax.checkpoint as ocp
+from flax import struct
+from ml_collections import config_dict
+from tqdm import tqdm
+
+from mjx_tactile.datasets import episodes as episode_files
+from models import masked_trajectory_encoder as mte
+from models import trajectory_windows
+
+
+@struct.dataclass
+class TrainState:
+  step: jax.Array
+  params: dict
+  opt_state: optax.OptState
+
+
+def _split(files: list[str], fraction: float, seed: int) -> tuple[list[str], list[str]]:
+  order = np.random.default_rng(seed).permutation(len(files))
+  n_train = max(1, int(round(fraction * len(files))))
+  if n_train >= len(files):
+    raise ValueError(f"train_fraction {fraction} leaves no validation episode out of {len(files)}")
+  return [files[i] for i in sorted(order[:n_train])], [files[i] for i in sorted(order[n_train:])]
+
+
+def _check_resume(workdir: str, config: config_dict.ConfigDict) -> None:
+  path = os.path.join(workdir, "config.json")
+  if not os.path.exists(path):
+    return
+  with open(path) as f:
+    saved = json.load(f)
+  for key in ("model", "batch_size", "learning_rate", "seed", "pad", "train_fraction"):
+    new = config[key].to_dict() if isinstance(config[key], config_dict.ConfigDict) else config[key]
+    if saved.get(key) != new:
+      if isinstance(new, dict):
+        diff = [f"model.{k}: checkpoint {saved[key].get(k)!r}, config {v!r}"
+                for k, v in new.items() if saved[key].get(k) != v]
+        raise ValueError(f"{workdir} holds a checkpoint of another config: " + "; ".join(diff))
+      raise ValueError(f"{workdir} holds a checkpoint of another config: {key}: checkpoint "
+                       f"{saved.get(key)!r}, config {new!r}")
+
+
+def make_train_step(model: mte.MaskedTrajectoryEncoder, tx, seed: int, max_mask: float):
+  base = jax.random.PRNGKey(seed)
+
+  @jax.jit
+  def train_step(state: TrainState, batch: mte.TrajectoryWindow):
+    rng = jax.random.fold_in(base, state.step)
+    k_mask, k_drop = jax.random.split(rng)
+    b, h = batch.action.shape[:2]
+    mask, _ = mte.random_mask(k_mask, b, h, max_mask)
+
+    def loss_fn(params):
+      _, recon = model.apply(params, batch, mask, deterministic=False, rngs={"dropout": k_drop})
+      return mte.reconstruction_loss(batch, mask, recon)
+
+    loss, grads = jax.value_and_grad(loss_fn)(state.params)
+    updates, opt_state = tx.update(grads, state.opt_state, state.params)
+    params = optax.apply_updates(state.params, updates)
+    return TrainState(step=state.step + 1, params=params, opt_state=opt_state), loss
+
+  return train_step
+
+
+def make_eval_step(model: mte.MaskedTrajectoryEncoder, seed: int, max_mask: float):
+  @jax.jit
+  def eval_step(params, batch: mte.TrajectoryWindow, index: jax.Array):
+    b, h = batch.action.shape[:2]
+    mask, _ = mte.random_mask(jax.random.fold_in(jax.random.PRNGKey(seed + 1), index), b, h, max_mask)
+    _, recon = model.apply(params, batch, mask, deterministic=True)
+    return mte.reconstruction_loss(batch, mask, recon)
+  return eval_step
+
+
+def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = None,
+                       progress: bool = True) -> dict:
+  """Train (or resume) in `workdir`; returns (final metrics, TrainState)."""
+  workdir = os.path.abspath(workdir or config.workdir)
+  t0 = time.perf_counter()
+  if not os.path.isdir(config.data_dir):
+    raise FileNotFoundError(
+        f"no dataset at {config.data_dir}; create one with: python -m mjx_tactile.demos "
+        f"--env PegInsertion --episodes 300 --out {config.data_dir}")
+  files = episode_files.episode_files(config.data_dir)
+  if len(files) < 2:
+    raise ValueError(f"{config.data_dir}: need at least 2 episodes (train and validation), got {len(files)}")
+  train_files, val_files = _split(files, config.train_fraction, config.seed)
+  window = config.model.window
+  train = trajectory_windows.load_windows(train_files, window, config.pad)
+  val = trajectory_windows.load_windows(val_files, window, config.pad)
+  stats = trajectory_windows.normaliser(train)
+  n_train = len(train["episode"])
+  batch_size = min(config.batch_size, n_train)
+  steps_per_epoch = n_train // batch_size
+  total_steps = steps_per_epoch * config.epochs
+  print(f"[masked_encoder] {len(train_files)} train / {len(val_files)} val episodes, "
+        f"{n_train} train windows of {window}, {steps_per_epoch} steps per epoch, "
+        f"{total_steps} steps ({time.perf_counter() - t0:.1f} s to load)")
+
+  model = mte.from_config(config.model)
+  tx = optax.adam(config.learning_rate)
+  sample = trajectory_windows.as_batch(train, np.arange(batch_size), stats)
+  params = model.init(jax.random.PRNGKey(config.seed), sample, mte.query_mask(batch_size, window))
+  state = TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=tx.init(params))
+
+  os.makedirs(workdir, exist_ok=True)
+  _check_resume(workdir, config)
+  manager = ocp.CheckpointManager(
+      os.path.join(workdir, "checkpoints"),
+      options=ocp.CheckpointManagerOptions(max_to_keep=config.keep_checkpoints, create=True))
+  if manager.latest_step() is not None:
+    state = manager.restore(manager.latest_step(), args=ocp.args.StandardRestore(state))
+    print(f"[masked_encoder] resumed from step {int(state.step)}")
+  tmp = os.path.join(workdir, "config.json.tmp")
+  with open(tmp, "w") as f:
+    json.dump(config.to_dict(), f, indent=2)
+  os.replace(tmp, os.path.join(workdir, "config.json"))
+
+  train_step = make_train_step(model, tx, config.seed, config.model.max_mask_ratio)
+  eval_step = make_eval_step(model, config.seed, config.model.max_mask_ratio)
+  from tensorboardX import SummaryWriter
+  writer = SummaryWriter(os.path.join(workdir, "tensorboard"))
+  csv_path = os.path.join(workdir, "metrics.csv")
+  new_csv = not os.path.exists(csv_path)
+  log = open(csv_path, "a", newline="")
+  csv_writer = csv.writer(log)
+  if new_csv:
+    csv_writer.writerow(["step", "epoch", "train_loss", "val_loss", "seconds"])
+
+  def validate(params) -> float:
+    n_val = len(val["episode"])
+    losses = [float(eval_step(params, trajectory_windows.as_batch(
+        val, np.arange(s, min(s + batch_size, n_val)), stats), s))
+        for s in range(0, n_val, batch_size)]
+    return float(np.mean(losses))
+
+  start = int(state.step)
+  bar = tqdm(total=total_steps, initial=start, desc="masked encoder", unit="step", disable=not progress)
+  loss = jnp.nan
+  for step in range(start, total_steps):
+    epoch, i = divmod(step, steps_per_epoch)
+    order = np.random.default_rng([config.seed, epoch]).permutation(n_train)
+    batch = trajectory_windows.as_batch(train, order[i * batch_size:(i + 1) * batch_size], stats)
+    state, loss = train_step(state, batch)
+    if not np.isfinite(float(loss)):
+      manager.wait_until_finished()
+      raise FloatingPointError(f"loss became {float(loss)} at step {step}; the last good "
+                               f"checkpoint (step {manager.latest_step()}) is kept")
+    done = step + 1
+    if done % config.log_every == 0 or done == total_steps:
+      val_loss = validate(state.params) if done == total_steps or done % (config.log_every * 10) == 0 else ""
+      writer.add_scalar("train/loss", float(loss), done)
+      if val_loss != "":
+        writer.add_scalar("val/loss", val_loss, done)
+      csv_writer.writerow([done, epoch, float(loss), val_loss, time.perf_counter() - t0])
+      log.flush()
+      bar.set_postfix(loss=f"{float(loss):.4f}")
+    if done % config.checkpoint_every == 0 or done == total_steps:
+      manager.save(done, args=ocp.args.StandardSave(state))
+    bar.update(1)
+  bar.close()
+  manager.wait_until_finished()
+  metrics = {"step": int(state.step), "train_loss": float(loss), "val_loss": validate(state.params),
+             "seconds": time.perf_counter() - t0}
+  writer.close()
+  log.close()
+  with open(os.path.join(workdir, "final_metrics.json"), "w") as f:
+    json.dump(metrics, f, indent=2)
+  print(f"[masked_encoder] done: {metrics}")
+  return metrics, state
+
+
+def main(argv):
+  del argv
+  train_and_evaluate(_CONFIG.value)
+
+
+if __name__ == "__main__":
+  from absl import app
+  from ml_collections import config_flags
+  _CONFIG = config_flags.DEFINE_config_file("config", "configs/masked_encoder.py")
+  app.run(main)
