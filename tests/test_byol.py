@@ -95,3 +95,39 @@ def test_byol_loss_decreases_on_a_tiny_set():
     online, target, state, loss = step(online, target, state, jax.random.PRNGKey(100 + i))
     losses.append(float(loss))
   assert np.mean(losses[-10:]) < 0.5 * np.mean(losses[:10])
+
+
+def _image_dataset(path, episodes=3, t=10):
+  from mjx_tactile.datasets import episodes as ep
+  rng = np.random.default_rng(0)
+  for e in range(episodes):
+    ep.write_episode(str(path / f"episode_{e:05d}.hdf5"), {
+        "observations/qpos": rng.normal(size=(t, 3)), "observations/ee_pose": rng.normal(size=(t, 7)),
+        "observations/gripper_pose": rng.normal(size=(t, 7)), "observations/ft": rng.normal(size=(t, 6)),
+        "observations/tactile": {"left": rng.normal(size=(t, 12, 4))},
+        "observations/tactile_image": {"left": rng.integers(0, 255, (t, 12, 16), dtype=np.uint8)},
+        "action": rng.normal(size=(t, 6)), "phase": np.zeros(t, np.int32)},
+        {"scene": "PegInsertion", "config": {}, "embodiment": "robot", "seed": 0,
+         "success": True, "fps": 20.0})
+
+
+def test_byol_job_resumes_exactly_and_names_missing_audio(tmp_path):
+  import pytest
+  from configs import byol_audio, byol_tactile
+  from train import byol as job
+  _image_dataset(tmp_path / "data")
+  def cfg(workdir, epochs):
+    c = byol_tactile.get_config()
+    c.data_dir, c.workdir, c.epochs, c.batch_size = str(tmp_path / "data"), str(workdir), epochs, 10
+    c.model.update(TINY)
+    c.log_every = c.checkpoint_every = 2
+    return c
+  _, full = job.train_and_evaluate(cfg(tmp_path / "a", 2), progress=False)
+  job.train_and_evaluate(cfg(tmp_path / "b", 1), progress=False)
+  _, resumed = job.train_and_evaluate(cfg(tmp_path / "b", 2), progress=False)
+  for a, b in zip(jax.tree.leaves(full), jax.tree.leaves(resumed)):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  audio = byol_audio.get_config()
+  audio.data_dir = str(tmp_path / "data")
+  with pytest.raises(ValueError, match="missing key /observations/audio.*--set audio=true"):
+    job.train_and_evaluate(audio, progress=False)

@@ -8,8 +8,6 @@ state and step are restored, the mask and dropout keys are functions of (seed, s
 the data order of (seed, epoch), so a resumed run equals an uninterrupted one bit for bit.
 """
 
-import csv
-import json
 import os
 import time
 
@@ -17,7 +15,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import orbax.checkpoint as ocp
 from flax import struct
 from ml_collections import config_dict
 from tqdm import tqdm
@@ -25,6 +22,9 @@ from tqdm import tqdm
 from mjx_tactile.datasets import episodes as episode_files
 from models import masked_trajectory_encoder as mte
 from models import trajectory_windows
+from train.run_directory import RunDirectory
+
+FIXED_KEYS = ("model", "batch_size", "learning_rate", "seed", "pad", "train_fraction")
 
 
 @struct.dataclass
@@ -40,23 +40,6 @@ def _split(files: list[str], fraction: float, seed: int) -> tuple[list[str], lis
   if n_train >= len(files):
     raise ValueError(f"train_fraction {fraction} leaves no validation episode out of {len(files)}")
   return [files[i] for i in sorted(order[:n_train])], [files[i] for i in sorted(order[n_train:])]
-
-
-def _check_resume(workdir: str, config: config_dict.ConfigDict) -> None:
-  path = os.path.join(workdir, "config.json")
-  if not os.path.exists(path):
-    return
-  with open(path) as f:
-    saved = json.load(f)
-  for key in ("model", "batch_size", "learning_rate", "seed", "pad", "train_fraction"):
-    new = config[key].to_dict() if isinstance(config[key], config_dict.ConfigDict) else config[key]
-    if saved.get(key) != new:
-      if isinstance(new, dict):
-        diff = [f"model.{k}: checkpoint {saved[key].get(k)!r}, config {v!r}"
-                for k, v in new.items() if saved[key].get(k) != v]
-        raise ValueError(f"{workdir} holds a checkpoint of another config: " + "; ".join(diff))
-      raise ValueError(f"{workdir} holds a checkpoint of another config: {key}: checkpoint "
-                       f"{saved.get(key)!r}, config {new!r}")
 
 
 def make_train_step(model: mte.MaskedTrajectoryEncoder, tx, seed: int, max_mask: float):
@@ -122,29 +105,13 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
   params = model.init(jax.random.PRNGKey(config.seed), sample, mte.query_mask(batch_size, window))
   state = TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=tx.init(params))
 
-  os.makedirs(workdir, exist_ok=True)
-  _check_resume(workdir, config)
-  manager = ocp.CheckpointManager(
-      os.path.join(workdir, "checkpoints"),
-      options=ocp.CheckpointManagerOptions(max_to_keep=config.keep_checkpoints, create=True))
-  if manager.latest_step() is not None:
-    state = manager.restore(manager.latest_step(), args=ocp.args.StandardRestore(state))
+  run = RunDirectory(workdir, config, fixed=FIXED_KEYS, keep=config.keep_checkpoints,
+                     columns=("epoch", "train_loss", "val_loss", "seconds"))
+  state, resumed = run.restore_or(state)
+  if resumed:
     print(f"[masked_encoder] resumed from step {int(state.step)}")
-  tmp = os.path.join(workdir, "config.json.tmp")
-  with open(tmp, "w") as f:
-    json.dump(config.to_dict(), f, indent=2)
-  os.replace(tmp, os.path.join(workdir, "config.json"))
-
   train_step = make_train_step(model, tx, config.seed, config.model.max_mask_ratio)
   eval_step = make_eval_step(model, config.seed, config.model.max_mask_ratio)
-  from tensorboardX import SummaryWriter
-  writer = SummaryWriter(os.path.join(workdir, "tensorboard"))
-  csv_path = os.path.join(workdir, "metrics.csv")
-  new_csv = not os.path.exists(csv_path)
-  log = open(csv_path, "a", newline="")
-  csv_writer = csv.writer(log)
-  if new_csv:
-    csv_writer.writerow(["step", "epoch", "train_loss", "val_loss", "seconds"])
 
   def validate(params) -> float:
     n_val = len(val["episode"])
@@ -162,29 +129,23 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
     batch = trajectory_windows.as_batch(train, order[i * batch_size:(i + 1) * batch_size], stats)
     state, loss = train_step(state, batch)
     if not np.isfinite(float(loss)):
-      manager.wait_until_finished()
+      run.close()
       raise FloatingPointError(f"loss became {float(loss)} at step {step}; the last good "
-                               f"checkpoint (step {manager.latest_step()}) is kept")
+                               f"checkpoint (step {run.manager.latest_step()}) is kept")
     done = step + 1
     if done % config.log_every == 0 or done == total_steps:
       val_loss = validate(state.params) if done == total_steps or done % (config.log_every * 10) == 0 else ""
-      writer.add_scalar("train/loss", float(loss), done)
-      if val_loss != "":
-        writer.add_scalar("val/loss", val_loss, done)
-      csv_writer.writerow([done, epoch, float(loss), val_loss, time.perf_counter() - t0])
-      log.flush()
+      run.log(done, epoch=epoch, train_loss=float(loss), val_loss=val_loss,
+              seconds=time.perf_counter() - t0)
       bar.set_postfix(loss=f"{float(loss):.4f}")
     if done % config.checkpoint_every == 0 or done == total_steps:
-      manager.save(done, args=ocp.args.StandardSave(state))
+      run.save(done, state)
     bar.update(1)
   bar.close()
-  manager.wait_until_finished()
   metrics = {"step": int(state.step), "train_loss": float(loss), "val_loss": validate(state.params),
              "seconds": time.perf_counter() - t0}
-  writer.close()
-  log.close()
-  with open(os.path.join(workdir, "final_metrics.json"), "w") as f:
-    json.dump(metrics, f, indent=2)
+  run.write_json("final_metrics.json", metrics)
+  run.close()
   print(f"[masked_encoder] done: {metrics}")
   return metrics, state
 
