@@ -74,3 +74,15 @@ def test_missing_dataset_says_how_to_make_one(tmp_path):
   cfg = _config(tmp_path / "nowhere", tmp_path / "run", 1)
   with pytest.raises(FileNotFoundError, match="python -m mjx_tactile.demos"):
     job.train_and_evaluate(cfg, progress=False)
+
+
+def test_nan_loss_stops_the_run_and_keeps_the_last_checkpoint(tmp_path):
+  from ml_collections import config_dict
+  from train.run_directory import RunDirectory
+  cfg = config_dict.create(model=config_dict.create(a=1))
+  run = RunDirectory(str(tmp_path), cfg, fixed=("model",), keep=2, columns=("train_loss",))
+  run.save(3, {"w": np.ones(2)})
+  run.manager.wait_until_finished()
+  with pytest.raises(FloatingPointError, match=r"step 7; the last good checkpoint \(step 3\)"):
+    run.check_finite(float("nan"), 7)
+  assert os.path.isdir(tmp_path / "checkpoints" / "3")

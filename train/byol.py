@@ -103,10 +103,7 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
     epoch, i = divmod(step, steps_per_epoch)
     order = np.random.default_rng([config.seed, epoch]).permutation(n)
     state, loss = train_step(state, jnp.asarray(data[order[i * batch_size:(i + 1) * batch_size]]))
-    if not np.isfinite(float(loss)):
-      run.close()
-      raise FloatingPointError(f"loss became {float(loss)} at step {step}; the last good "
-                               f"checkpoint (step {run.manager.latest_step()}) is kept")
+    run.check_finite(float(loss), step)
     done = step + 1
     if done % config.log_every == 0 or done == total_steps:
       run.log(done, epoch=epoch, train_loss=float(loss), seconds=time.perf_counter() - t0)

@@ -128,10 +128,7 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
     order = np.random.default_rng([config.seed, epoch]).permutation(n_train)
     batch = trajectory_windows.as_batch(train, order[i * batch_size:(i + 1) * batch_size], stats)
     state, loss = train_step(state, batch)
-    if not np.isfinite(float(loss)):
-      run.close()
-      raise FloatingPointError(f"loss became {float(loss)} at step {step}; the last good "
-                               f"checkpoint (step {run.manager.latest_step()}) is kept")
+    run.check_finite(float(loss), step)
     done = step + 1
     if done % config.log_every == 0 or done == total_steps:
       val_loss = validate(state.params) if done == total_steps or done % (config.log_every * 10) == 0 else ""

@@ -3,6 +3,7 @@ checkpoints, with resume and a refusal to resume another config."""
 
 import csv
 import json
+import math
 import os
 
 import orbax.checkpoint as ocp
@@ -63,6 +64,13 @@ class RunDirectory:
     if step is None:
       return state, False
     return self.manager.restore(step, args=ocp.args.StandardRestore(state)), True
+
+  def check_finite(self, loss: float, step: int) -> None:
+    """Stop the run on a NaN or inf loss, keeping the last good checkpoint."""
+    if not math.isfinite(loss):
+      self.close()
+      raise FloatingPointError(f"loss became {loss} at step {step}; the last good checkpoint "
+                               f"(step {self.manager.latest_step()}) is kept in {self.workdir}")
 
   def save(self, step: int, state) -> None:
     self.manager.save(step, args=ocp.args.StandardSave(state))
