@@ -190,3 +190,12 @@ def test_bad_models_are_refused():
   m = _pad_scene(with_floor=False)
   with pytest.raises(ValueError, match="unknown tactile sensor"):
     tactile.TactileSensors(m, ["nope"])
+
+
+def test_write_fills_sensordata_as_c_mujoco(pad_model):
+  m, mx, sensors, fwd, _ = pad_model
+  qpos, qvel, ref = _sample(m, ["capsule"], np.random.default_rng(21), per_kind=1)
+  data = fwd(jnp.asarray(qpos[0]), jnp.asarray(qvel[0]))
+  assert np.abs(np.asarray(data.sensordata)).max() == 0.0   # what MJX leaves
+  written = jax.jit(sensors.write)(data)
+  np.testing.assert_allclose(np.asarray(written.sensordata), ref[0], atol=1e-5, rtol=1e-5)
