@@ -71,6 +71,12 @@ def windows(signal: jax.Array, rate: float, window_s: float, hop_s: float) -> ja
   return signal[..., index]
 
 
+def contact_mic_frames(sample_rate: float = 16000.0, window_s: float = 0.5, n_fft: int = 1024,
+                      hop: int = 160) -> int:
+  """Spectrogram frames of one `contact_mic` window."""
+  return 1 + (int(round(window_s * sample_rate)) - n_fft) // hop
+
+
 def contact_mic(force: jax.Array, physics_rate: float, sample_rate: float = 16000.0,
                 window_s: float = 0.5) -> jax.Array:
   """[..., T] hole-base force at the physics rate -> [..., frames, 64] log-mel of its last

@@ -137,7 +137,7 @@ class PegInsertion(Env):
     sizes = {"tactile": (2, self._sensors.num_taxels[0], 3), "ft": (6,),
              "ee_pose": (7,), "gripper_pose": (7,)}
     if self._config.audio:
-      sizes["audio"] = (self._audio_frames(), 64)
+      sizes["audio"] = (audio.contact_mic_frames(), 64)
     return sizes
 
   @property
@@ -269,9 +269,6 @@ class PegInsertion(Env):
   def _success(self, tip_local: jax.Array) -> jax.Array:
     lateral = jnp.sqrt(jnp.sum(tip_local[:2] ** 2) + 1e-20)
     return (-tip_local[2] >= self._config.success_depth) & (lateral < self._hole_inner_radius)
-
-  def _audio_frames(self) -> int:
-    return 1 + (8000 - 1024) // 160
 
   def _observation(self, data: mjx.Data, info: dict) -> dict:
     t = self._config.tactile
