@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 import mjx_tactile
-from mjx_tactile.envs import peg_insertion
 
 
 def test_registry_and_overrides():
