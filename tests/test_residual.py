@@ -1,0 +1,48 @@
+"""The residual wrapper: a zero residual reproduces the prior exactly."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjx_tactile
+from mjx_tactile.envs.residual import ResidualWrapper
+
+
+def _prior(state):
+  """A frozen state-feedback prior: descend, and steer by the left pad's shear."""
+  shear = jnp.mean(state.obs["tactile"][0, :, 1])
+  return jnp.clip(jnp.array([0.0, 0.0, -0.8, 0.0, 0.0, 0.0]) + shear * jnp.array([0.1, 0, 0, 0, 0, 0]), -1, 1)
+
+
+def test_zero_residual_is_exactly_the_prior(env):
+  wrapped = ResidualWrapper(env, _prior, alpha=0.3)
+
+  def run_wrapped(rng):
+    state = wrapped.reset(rng)
+    def body(s, _):
+      s = wrapped.step(s, jnp.zeros(6))
+      return s, (s.pipeline_state.qpos, s.info["executed_action"])
+    return jax.lax.scan(body, state, None, length=3)[1]
+
+  def run_prior(rng):
+    state = env.reset(rng)
+    def body(s, _):
+      a = _prior(s)
+      s = env.step(s, a)
+      return s, (s.pipeline_state.qpos, a)
+    return jax.lax.scan(body, state, None, length=3)[1]
+
+  rng = jax.random.PRNGKey(0)
+  (q_w, a_w), (q_p, a_p) = jax.jit(run_wrapped)(rng), jax.jit(run_prior)(rng)
+  np.testing.assert_array_equal(np.asarray(a_w), np.asarray(a_p))
+  np.testing.assert_array_equal(np.asarray(q_w), np.asarray(q_p))
+
+
+def test_residual_is_scaled_and_clipped_and_alpha_checked(env):
+  wrapped = ResidualWrapper(env, lambda s: jnp.full(6, 0.9), alpha=0.5)
+  state = wrapped.reset(jax.random.PRNGKey(1))
+  out = jax.jit(wrapped.step)(state, jnp.array([0.1, -1.0, 1.0, 0.0, 0.0, 0.0]))
+  np.testing.assert_allclose(out.info["executed_action"], [0.95, 0.4, 1.0, 0.9, 0.9, 0.9], rtol=1e-6)
+  with pytest.raises(ValueError, match="alpha"):
+    ResidualWrapper(env, _prior, alpha=1.5)
