@@ -236,20 +236,22 @@ class TactileSensors:
       slip += jnp.where(touching[:, None], jnp.einsum("nj,nkj->nk", v_rel, shear), 0.0)
     return depth, abs_t1, abs_t2, slip
 
-  def sensordata(self, data: mjx.Data) -> jax.Array:
-    """[sum_s 3 N_s] what C MuJoCo writes into sensordata for these sensors, in order."""
+  def _blocks(self, data: mjx.Data) -> list[jax.Array]:
+    """Per sensor, its [3 N] sensordata block: depths, |v.t1|, |v.t2|."""
     blocks = []
     for layout in self._layouts:
       depth, abs_t1, abs_t2, _ = self._sensor(data, layout)
-      blocks += [depth, abs_t1, abs_t2]
-    return jnp.concatenate(blocks)
+      blocks.append(jnp.concatenate([depth, abs_t1, abs_t2]))
+    return blocks
+
+  def sensordata(self, data: mjx.Data) -> jax.Array:
+    """[sum_s 3 N_s] what C MuJoCo writes into sensordata for these sensors, in order."""
+    return jnp.concatenate(self._blocks(data))
 
   def write(self, data: mjx.Data) -> mjx.Data:
     """`data` with the tactile entries of `sensordata` filled in, as C MuJoCo fills them."""
     sensordata = data.sensordata
-    for layout in self._layouts:
-      depth, abs_t1, abs_t2, _ = self._sensor(data, layout)
-      block = jnp.concatenate([depth, abs_t1, abs_t2])
+    for layout, block in zip(self._layouts, self._blocks(data)):
       sensordata = sensordata.at[layout.adr:layout.adr + block.shape[0]].set(block)
     return data.replace(sensordata=sensordata)
 
