@@ -193,7 +193,7 @@ class PegInsertion(Env):
         "target": ctrl[self._hand_ctrl], "rng": rng,
         "hole_force": jnp.zeros((self._audio_len,)),
         "init_qpos": data.qpos, "init_ctrl": ctrl,
-        "steps": jnp.zeros((), jnp.int32),
+        "step_count": jnp.zeros((), jnp.int32),  # not "steps": brax's EpisodeWrapper owns that
     }
     obs = self._observation(data, info)
     metrics = {"insertion_depth": jnp.zeros(()), "success": jnp.zeros(()),
@@ -216,7 +216,7 @@ class PegInsertion(Env):
     data, force = jax.lax.scan(substep, data, None, length=self._n_substeps)
     hole_force = jnp.concatenate([state.info["hole_force"], force])[-self._audio_len:]
     info = {**state.info, "target": target, "hole_force": hole_force,
-            "steps": state.info["steps"] + 1}
+            "step_count": state.info["step_count"] + 1}
 
     blowup = self._blown_up(data)
     data = self._recover(data, info, blowup)
@@ -261,6 +261,10 @@ class PegInsertion(Env):
         act=jnp.zeros_like(data.act))
     clean = mjx.forward(self._mjx_model, clean)
     return jax.tree.map(lambda a, b: jnp.where(blowup, a, b), clean, data)
+
+  def tip_in_hole_frame(self, state: State) -> jax.Array:
+    """[3] peg tip in the hole frame of `state`; z < 0 is below the hole surface, m."""
+    return self._tip_in_hole_frame(state.pipeline_state, state.info)
 
   def _tip_in_hole_frame(self, data: mjx.Data, info: dict) -> jax.Array:
     """[3] peg tip in the hole frame; z < 0 is below the hole surface, m."""

@@ -1,0 +1,80 @@
+"""`python -m train.residual --config=configs/residual.py` (MimicTouch appendix E in sim).
+
+The defaults are the small CPU run of the README (under 15 minutes on 2 cores):
+16 demonstrations, the prior against one hybrid residual trained for 12,800 env steps,
+32 evaluation episodes per condition, one seen (20 mm) and one unseen (15 mm, 3 deg hole
+tilt) condition. Training uses the 20 mm peg. `get_config("gpu")` is the one-GPU run the targets are
+stated for: 300 demonstrations, every variant, 1000 evaluation episodes per condition,
+the seen and unseen conditions of seed 001's Tables 1 and 3.
+"""
+
+import math
+
+from ml_collections import config_dict
+
+from mjx_tactile.envs import residual_task
+
+# Seed 001: seen = 15 and 20 mm pegs with the 3-10 mm hole offset (Table 1); unseen =
+# 25 mm, 10 mm, and a 15 mm peg with a 3 deg hole tilt or a 10 deg grasp misalignment
+# (Table 3), each a condition of its own.
+SEEN_15, SEEN_20 = {"scene.peg_size": 0.015}, {"scene.peg_size": 0.020}
+UNSEEN_25, UNSEEN_10 = {"scene.peg_size": 0.025}, {"scene.peg_size": 0.010}
+UNSEEN_TILT = {"scene.peg_size": 0.015, "randomization.hole_tilt_max": math.radians(3.0)}
+UNSEEN_MISALIGN = {"scene.peg_size": 0.015,
+                   "randomization.grasp_misalignment_max": math.radians(10.0)}
+
+
+def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
+  if preset not in ("cpu", "gpu"):
+    raise ValueError(f"preset must be 'cpu' or 'gpu', got {preset!r}")
+  gpu = preset == "gpu"
+  cfg = config_dict.create(
+      workdir="runs/residual",
+      seed=0,
+      demos=config_dict.create(
+          dir="data/peg_demonstrator",  # demonstrator-embodiment episodes (mjx_tactile.demos)
+          generate=True,                # generate them when the directory is missing
+          episodes=300 if gpu else 16,
+          batch=300 if gpu else 16,
+          embodiment="demonstrator",
+      ),
+      # the robot: 10 Hz delta-pose control (MimicTouch runs 5 Hz), 5 ms physics (20
+      # substeps), at most 4 mm per step, 8 s episodes
+      env=config_dict.create(ctrl_dt=0.1, episode_length=80, timestep=0.005, action_scale=0.004,
+                             audio=False),
+      task=residual_task.default_config(),
+      prior=config_dict.create(mode="vinn", k=5),   # or mode="random_of_k", k=3 (TaMeSo-bot)
+      ppo=config_dict.create(
+          num_timesteps=2_000_000 if gpu else 12_800,
+          num_envs=2048 if gpu else 32,
+          batch_size=512 if gpu else 32,
+          num_minibatches=32 if gpu else 4,
+          unroll_length=10,
+          num_updates_per_batch=4,
+          learning_rate=3e-4,
+          entropy_cost=1e-3,
+          discounting=0.97,
+          reward_scaling=0.1,
+          clipping_epsilon=0.2,
+          max_grad_norm=1.0,
+          num_evals=10 if gpu else 5,   # checkpoints (and progress lines) per run
+          policy_hidden=(128, 128) if gpu else (64, 64),
+          value_hidden=(256, 256) if gpu else (64, 64),
+          init_noise_std=0.3,
+          residual_init_scale=0.01,     # std of the last layer's init: residual starts near 0
+      ),
+      # prior: the retrieval prior alone; ppo: PPO from scratch with no prior (Tactile-RL);
+      # residual_<scheme>[_<modality>]: residual PPO with reward task/expert/hybrid and
+      # observations T (default), A or TA.
+      variants=(("prior", "ppo", "residual_task", "residual_expert", "residual_hybrid",
+                 "residual_hybrid_A", "residual_hybrid_TA") if gpu
+                else ("prior", "residual_hybrid")),
+      evaluation=config_dict.create(
+          episodes=1000 if gpu else 32,
+          batch=1000 if gpu else 32,
+          seen=(SEEN_15, SEEN_20) if gpu else (SEEN_20,),
+          unseen=(UNSEEN_25, UNSEEN_10, UNSEEN_TILT, UNSEEN_MISALIGN) if gpu else (UNSEEN_TILT,),
+      ),
+      video=config_dict.create(episodes=2, width=320, height=240, every=2),
+  )
+  return cfg
