@@ -1,7 +1,7 @@
 """`python -m train.residual --config=configs/residual.py` (MimicTouch appendix E in sim).
 
 The defaults are the small CPU run of the README (under 15 minutes on 2 cores):
-16 demonstrations, the prior against one hybrid residual trained for 12,800 env steps,
+16 demonstrations, the prior against one hybrid residual trained for 10,240 env steps,
 32 evaluation episodes per condition, one seen (20 mm) and one unseen (15 mm, 3 deg hole
 tilt) condition. Training uses the 20 mm peg. `get_config("gpu")` is the one-GPU run the targets are
 stated for: 300 demonstrations, every variant, 1000 evaluation episodes per condition,
@@ -45,7 +45,7 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
       task=residual_task.default_config(),
       prior=config_dict.create(mode="vinn", k=5),   # or mode="random_of_k", k=3 (TaMeSo-bot)
       ppo=config_dict.create(
-          num_timesteps=2_000_000 if gpu else 12_800,
+          num_timesteps=2_000_000 if gpu else 10_240,
           num_envs=2048 if gpu else 32,
           batch_size=512 if gpu else 32,
           num_minibatches=32 if gpu else 4,
@@ -57,7 +57,7 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
           reward_scaling=0.1,
           clipping_epsilon=0.2,
           max_grad_norm=1.0,
-          num_evals=10 if gpu else 5,   # checkpoints (and progress lines) per run
+          num_evals=10 if gpu else 3,   # 1 + iterations; a checkpoint after each iteration
           policy_hidden=(128, 128) if gpu else (64, 64),
           value_hidden=(256, 256) if gpu else (64, 64),
           init_noise_std=0.3,

@@ -248,6 +248,10 @@ def train_variant(cfg, name: str, variant: dict, env, workdir: str, resume: bool
 
   def params_fn(step, make_policy, params):
     del make_policy
+    if int(step) == 0 and restore is not None:
+      # brax hands back the params it starts from: a resume must start from the checkpoint
+      latest["start_exact"] = all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in
+                                  zip(jax.tree.leaves(params), jax.tree.leaves(restore)))
     latest["params"], latest["steps"] = params, steps_done + int(step)
     if int(step) > 0:
       checkpoints.save(latest["steps"], params)
@@ -283,7 +287,7 @@ def train_variant(cfg, name: str, variant: dict, env, workdir: str, resume: bool
   summary = {"variant": name, "env_steps": int(p.num_timesteps), "seconds": seconds,
              "env_steps_per_second": remaining / seconds,
              "env_steps_per_second_after_compile": float(np.median(steady)) if steady else float("nan"),
-             "resumed_from": steps_done}
+             "resumed_from": steps_done, "resume_started_from_checkpoint": latest.get("start_exact")}
   tmp = done_path + ".tmp"
   with open(tmp, "w") as f:
     json.dump(summary, f, indent=2)

@@ -14,7 +14,6 @@ Shapes: P pads, N taxels per pad, H history steps, D demonstrations, T demo step
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from brax.envs.base import Env, State, Wrapper
 from ml_collections import config_dict
 

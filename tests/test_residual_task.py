@@ -1,0 +1,187 @@
+"""The residual task's pieces against hand-computed and brute-force references, and a
+two-iteration brax PPO run that checkpoints and resumes as train.residual documents."""
+
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjx_tactile
+from configs import residual as residual_config
+from mjx_tactile import embodiment as embodiments
+from mjx_tactile.datasets import retarget
+from mjx_tactile.envs import residual_task
+from models import retrieval_prior
+from train import residual
+
+
+def test_contact_load_is_the_largest_tared_wrist_or_pad_shear_force():
+  tactile = jnp.zeros((2, 9, 3)).at[0, :, 1].set(0.5).at[1, 0, 2].set(-2.0)   # pad shears
+  obs = {"ft": jnp.array([3.0, 4.0, 1.0, 0, 0, 0]), "tactile": tactile}
+  info = {"ft_rest": jnp.array([0.0, 0.0, 1.0, 0, 0, 0]), "shear_rest": jnp.zeros((2, 2))}
+  # wrist |(3, 4, 0)| = 5; pad 0: |(4.5, 0)| = 4.5; pad 1: |(0, -2)| = 2
+  np.testing.assert_allclose(residual_task.contact_load(obs, info), 5.0, rtol=1e-6)
+  obs["tactile"] = tactile.at[0, :, 1].set(1.0)    # pad 0 now carries 9 N
+  np.testing.assert_allclose(residual_task.contact_load(obs, info), 9.0, rtol=1e-6)
+
+
+def test_prior_is_vinn_over_the_summed_scaled_distances():
+  rng = np.random.default_rng(0)
+  steps = {"pose": rng.normal(size=(40, 3)), "tactile": rng.normal(size=(40, 2, 9, 3)),
+           "ft": rng.normal(size=(40, 6)), "action": rng.uniform(-1, 1, size=(40, 6))}
+  prior = retrieval_prior.RetrievalPrior.create(steps, ("pose", "tactile", "ft"), k=5)
+  query = {"pose": rng.normal(size=3), "tactile": rng.normal(size=(2, 9, 3)), "ft": rng.normal(size=6)}
+  action, nearest = prior.act({k: jnp.asarray(v) for k, v in query.items()}, jax.random.PRNGKey(0))
+  # NumPy brute force: per-input max pairwise distance -> scale; summed distances; top 5
+  flat = {k: v.reshape(40, -1) for k, v in steps.items()}
+  scale = {k: 1 / max(np.linalg.norm(flat[k][i] - flat[k][j]) for i in range(40) for j in range(40))
+           for k in ("pose", "tactile", "ft")}
+  dist = sum(scale[k] * np.linalg.norm(flat[k] - query[k].reshape(1, -1), axis=1)
+             for k in ("pose", "tactile", "ft"))
+  top = np.argsort(dist)[:5]
+  w = np.exp(-dist[top]) / np.exp(-dist[top]).sum()
+  np.testing.assert_allclose(action, w @ steps["action"][top], rtol=1e-4, atol=1e-5)
+  np.testing.assert_allclose(nearest, dist[top[0]], rtol=1e-4)
+
+
+def test_prior_errors_name_the_problem():
+  steps = {"pose": np.zeros((4, 3)) + np.arange(4)[:, None], "action": np.zeros((4, 6))}
+  with pytest.raises(ValueError, match="audio"):
+    retrieval_prior.RetrievalPrior.create(steps, ("pose", "audio"))
+  with pytest.raises(ValueError, match="k must be"):
+    retrieval_prior.RetrievalPrior.create(steps, ("pose",), k=9)
+  with pytest.raises(ValueError, match="modality"):
+    retrieval_prior.inputs_for("vision")
+
+
+def test_robot_rate_actions_are_the_retargeted_pose_deltas():
+  demo, robot = embodiments.get("demonstrator"), embodiments.get("robot")
+  t = np.arange(61) / 60.0                                 # 1 s at 60 Hz
+  pose = np.zeros((61, 7))
+  pose[:, 0] = 0.01 * t                                    # 1 cm/s along x
+  pose[:, 3] = 1.0
+  tactile = np.zeros((61, 9, 4))
+  tactile[:, :, 1] = 2.0 + t[:, None]
+  arrays = {"observations/ee_pose": pose, "observations/ft": np.ones((61, 6)),
+            "observations/tactile/left": tactile, "observations/tactile/right": tactile}
+  attrs = {"fps": 60.0, "hole_pos": [0.002, 0.0, 0.0], "episode_index": 0}
+  out = retarget.robot_rate_episode(arrays, attrs, ctrl_dt=0.1, action_scale=0.004,
+                                    demonstrator=demo, robot=robot)
+  assert out["action"].shape == (11, 6)
+  # 1 mm per 0.1 s step, 4 mm per unit action: 0.25 (the last step holds still)
+  np.testing.assert_allclose(out["action"][:-1, 0], 0.25, atol=1e-6)
+  np.testing.assert_allclose(out["action"][-1], 0.0)
+  offset = np.array([0.001, 0.0, -0.003])                  # the demonstrator's grasp offset
+  np.testing.assert_allclose(out["hand_rel"][0], pose[0, :3] + offset - [0.002, 0, 0], atol=1e-9)
+  np.testing.assert_allclose(out["tactile"][:, 0, 0, 0], np.arange(11) / 10, atol=1e-9)  # tared
+  np.testing.assert_allclose(out["ft"], 0.0)
+
+
+def test_cli_refuses_unknown_keys_listing_the_valid_ones():
+  cfg = residual_config.get_config()
+  with pytest.raises(SystemExit, match=r"ppo has keys \[.*'num_envs'"):
+    residual.check_override_keys(["--config.ppo.num_env=3"], cfg)
+  with pytest.raises(SystemExit, match="config has keys"):
+    residual.check_override_keys(["--config.bogus=1"], cfg)
+  residual.check_override_keys(["--config.ppo.num_envs=8", "--resume"], cfg)
+  with pytest.raises(ValueError, match="unknown variant"):
+    residual.parse_variant("residual_fancy")
+
+
+def test_missing_dataset_message_gives_the_exact_command(tmp_path):
+  cfg = residual_config.get_config()
+  cfg.demos.dir = str(tmp_path / "none")
+  cfg.demos.generate = False
+  with pytest.raises(FileNotFoundError, match=r"python -m mjx_tactile\.demos --env PegInsertion "
+                     r"--embodiment demonstrator --episodes 16 --batch 16 --out .*none"):
+    residual.ensure_demos(cfg, audio=False, progress=False)
+
+
+def test_wilson_interval_matches_the_formula():
+  lo, hi = residual.wilson_interval(8, 10)
+  z = 1.959964
+  p, n = 0.8, 10
+  c = (p + z * z / (2 * n)) / (1 + z * z / n)
+  h = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+  np.testing.assert_allclose([lo, hi], [c - h, c + h])
+  assert residual.wilson_interval(0, 10)[0] == pytest.approx(0.0, abs=1e-12)
+
+
+# -- a real brax PPO run ----------------------------------------------------------------
+
+def _synthetic_demos(rng, d=4, t=6):
+  """A small memory: hand positions descending onto the hole, actions pointing down."""
+  hand = np.zeros((d, t, 3), np.float32)
+  hand[..., 2] = np.linspace(0.03, 0.0, t)[None] + 0.001 * rng.normal(size=(d, t))
+  action = np.zeros((d, t, 6), np.float32)
+  action[..., 2] = -0.5
+  return retarget.RobotRateDemos(
+      hand_rel=hand, tactile=rng.normal(size=(d, t, 2, 9, 3)).astype(np.float32),
+      ft=rng.normal(size=(d, t, 6)).astype(np.float32), audio=None, action=action,
+      hole_pos=rng.normal(scale=0.005, size=(d, 3)).astype(np.float32),
+      length=np.full(d, t), success=np.ones(d, bool))
+
+
+@pytest.fixture(scope="module")
+def ppo_setup(tmp_path_factory):
+  cfg = residual_config.get_config()
+  cfg.env.ctrl_dt, cfg.env.episode_length, cfg.env.timestep = 0.02, 4, 0.002
+  cfg.ppo.update(num_timesteps=80, num_envs=4, batch_size=4, num_minibatches=2, unroll_length=5,
+                 num_updates_per_batch=1, num_evals=3, policy_hidden=(8,), value_hidden=(8,))
+  cfg.task.reward.ot_window = 3
+  cfg.task.history = 3
+  base = mjx_tactile.make("PegInsertion", **residual.env_overrides(cfg))
+  demos = _synthetic_demos(np.random.default_rng(0))
+  prior = retrieval_prior.RetrievalPrior.create(retrieval_prior.memory_steps(demos),
+                                                retrieval_prior.inputs_for("T"), k=3)
+  variant = residual.parse_variant("residual_hybrid")
+  env = residual_task.build(base, residual.task_config(cfg, variant), prior, demos)
+  workdir = str(tmp_path_factory.mktemp("residual"))
+  summary = residual.train_variant(cfg, "residual_hybrid", variant, env, workdir, resume=False,
+                                   progress=False)
+  return cfg, env, variant, workdir, summary
+
+
+def test_two_iteration_ppo_run_writes_checkpoints(ppo_setup):
+  cfg, env, _, workdir, summary = ppo_setup
+  run_dir = os.path.join(workdir, "variants", "residual_hybrid")
+  steps = sorted(int(s) for s in os.listdir(os.path.join(run_dir, "checkpoints")) if s.isdigit())
+  assert steps == [40, 80]          # one per iteration after the first, 2 kept
+  assert summary["env_steps"] == 80 and summary["resumed_from"] == 0
+  with open(os.path.join(run_dir, "metrics.csv")) as f:
+    assert f.readline().startswith("env_steps,")
+  _, params = residual.load_params(cfg, "residual_hybrid", env, workdir)
+  assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(params))
+  # the residual head starts near zero: the mean output of the initial network is small
+  assert float(jnp.max(jnp.abs(params[1]["params"]["Dense_0"]["kernel"]))) < 1.0
+
+
+def test_resume_restores_the_checkpointed_params_and_trains_the_remaining_steps(ppo_setup):
+  cfg, env, variant, workdir, _ = ppo_setup
+  run_dir = os.path.join(workdir, "variants", "residual_hybrid")
+  checkpoints = residual.PPOCheckpoints(os.path.join(run_dir, "checkpoints"))
+  _, template = residual.init_params(cfg, env, residual.network_factory(cfg))
+  saved, _ = checkpoints.latest(template)
+  # an interrupted run: the final checkpoint and done.json are gone, step 40 remains
+  checkpoints.manager.delete(80)
+  os.remove(os.path.join(run_dir, "done.json"))
+  restored, step = checkpoints.latest(template)
+  assert step == 40
+  with pytest.raises(SystemExit, match="--resume"):
+    residual.train_variant(cfg, "residual_hybrid", variant, env, workdir, resume=False, progress=False)
+  summary = residual.train_variant(cfg, "residual_hybrid", variant, env, workdir, resume=True,
+                                   progress=False)
+  assert summary["resumed_from"] == 40 and summary["env_steps"] == 80
+  assert summary["resume_started_from_checkpoint"] is True   # brax started from them, exactly
+  final, step = residual.PPOCheckpoints(os.path.join(run_dir, "checkpoints")).latest(template)
+  assert step == 80
+  # warm start, as documented: training went on from the restored params (they changed)
+  changed = [not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(restored[1]),
+                                                       jax.tree.leaves(final[1]))]
+  assert any(changed)
+  del saved
+  with open(os.path.join(run_dir, "done.json")) as f:
+    assert json.load(f)["resumed_from"] == 40
