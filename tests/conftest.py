@@ -5,8 +5,15 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
+import tempfile  # noqa: E402
+
 import jax  # noqa: E402
 import pytest  # noqa: E402
+
+# Within one session, a program compiled twice (a resumed brax PPO run rebuilds the same
+# training step) is compiled once; a fresh directory per session keeps runs independent.
+jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp(prefix="jax_cache_"))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
 
 import mjx_tactile  # noqa: E402
 

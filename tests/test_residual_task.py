@@ -71,11 +71,16 @@ def test_robot_rate_actions_are_the_retargeted_pose_deltas():
   out = retarget.robot_rate_episode(arrays, attrs, ctrl_dt=0.1, action_scale=0.004,
                                     demonstrator=demo, robot=robot)
   assert out["action"].shape == (11, 6)
-  # 1 mm per 0.1 s step, 4 mm per unit action: 0.25 (the last step holds still)
-  np.testing.assert_allclose(out["action"][:-1, 0], 0.25, atol=1e-6)
+  # 1 mm per 0.1 s step, 4 mm per unit action: 0.25 away from the ends, where the
+  # zero-phase 2 Hz low-pass bends the ramp; the last step holds still
+  np.testing.assert_allclose(out["action"][3:-3, 0], 0.25, atol=0.005)
   np.testing.assert_allclose(out["action"][-1], 0.0)
+  # actions integrate to the cleaned, retargeted path
+  path = out["hand_rel"][:, 0]
+  np.testing.assert_allclose(np.cumsum(out["action"][:-1, 0]) * 0.004, path[1:] - path[0], atol=1e-9)
   offset = np.array([0.001, 0.0, -0.003])                  # the demonstrator's grasp offset
-  np.testing.assert_allclose(out["hand_rel"][0], pose[0, :3] + offset - [0.002, 0, 0], atol=1e-9)
+  np.testing.assert_allclose(out["hand_rel"][0], pose[0, :3] + offset - [0.002, 0, 0], atol=5e-4)
+  np.testing.assert_allclose(out["hand_rel"][5, 1:], (offset - [0.002, 0, 0])[1:], atol=1e-9)
   np.testing.assert_allclose(out["tactile"][:, 0, 0, 0], np.arange(11) / 10, atol=1e-9)  # tared
   np.testing.assert_allclose(out["ft"], 0.0)
 

@@ -213,11 +213,17 @@ def train_variant(cfg, name: str, variant: dict, env, workdir: str, resume: bool
     restore, steps_done = checkpoints.latest(template)
     print(f"[residual] {name}: resuming from env step {steps_done} (warm start: params exact, "
           "fresh optimizer state)")
-  remaining = p.num_timesteps - steps_done
+  # brax trains whole iterations of `per_iteration` env steps; a resume keeps that size
+  # (and so the compiled program) and runs just the iterations that are left
+  per_training_step = p.batch_size * p.unroll_length * p.num_minibatches
+  per_iteration = math.ceil(p.num_timesteps / (max(p.num_evals - 1, 1) * per_training_step)
+                            ) * per_training_step
+  iterations_left = max(1, math.ceil((p.num_timesteps - steps_done) / per_iteration))
+  remaining = iterations_left * per_iteration
   csv_path = os.path.join(run_dir, "metrics.csv")
   from tensorboardX import SummaryWriter
   tb = SummaryWriter(os.path.join(run_dir, "tensorboard"))
-  bar = tqdm(total=p.num_timesteps, initial=steps_done, desc=f"PPO {name}", unit="step",
+  bar = tqdm(total=steps_done + remaining, initial=steps_done, desc=f"PPO {name}", unit="step",
              disable=not progress)
   latest = {"params": restore, "steps": steps_done, "sps": []}
   t0 = time.perf_counter()
@@ -266,7 +272,7 @@ def train_variant(cfg, name: str, variant: dict, env, workdir: str, resume: bool
         learning_rate=p.learning_rate, entropy_cost=p.entropy_cost, discounting=p.discounting,
         reward_scaling=p.reward_scaling, clipping_epsilon=p.clipping_epsilon,
         max_grad_norm=p.max_grad_norm, normalize_observations=True,
-        num_evals=p.num_evals, run_evals=False, log_training_metrics=True,
+        num_evals=iterations_left + 1, run_evals=False, log_training_metrics=True,
         network_factory=factory, seed=cfg.seed + steps_done, restore_params=restore,
         progress_fn=progress_fn, policy_params_fn=params_fn)
   except KeyboardInterrupt:
@@ -279,12 +285,13 @@ def train_variant(cfg, name: str, variant: dict, env, workdir: str, resume: bool
   finally:
     tb.close()
   bar.close()
-  if checkpoints.manager.latest_step() != p.num_timesteps:
-    checkpoints.save(p.num_timesteps, params)
+  total_steps = steps_done + remaining
+  if checkpoints.manager.latest_step() != total_steps:
+    checkpoints.save(total_steps, params)
   seconds = time.perf_counter() - t0
   # brax's per-iteration rate; the first iteration includes compilation
   steady = latest["sps"][1:] or latest["sps"]
-  summary = {"variant": name, "env_steps": int(p.num_timesteps), "seconds": seconds,
+  summary = {"variant": name, "env_steps": int(total_steps), "seconds": seconds,
              "env_steps_per_second": remaining / seconds,
              "env_steps_per_second_after_compile": float(np.median(steady)) if steady else float("nan"),
              "resumed_from": steps_done, "resume_started_from_checkpoint": latest.get("start_exact")}
