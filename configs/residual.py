@@ -12,6 +12,7 @@ import math
 
 from ml_collections import config_dict
 
+from configs import masked_encoder as masked_encoder_config
 from mjx_tactile.envs import residual_task
 
 # Seed 001: seen = 15 and 20 mm pegs with the 3-10 mm hole offset (Table 1); unseen =
@@ -22,6 +23,20 @@ UNSEEN_25, UNSEEN_10 = {"scene.peg_size": 0.025}, {"scene.peg_size": 0.010}
 UNSEEN_TILT = {"scene.peg_size": 0.015, "randomization.hole_tilt_max": math.radians(3.0)}
 UNSEEN_MISALIGN = {"scene.peg_size": 0.015,
                    "randomization.grasp_misalignment_max": math.radians(10.0)}
+
+
+def _encoder_config(gpu: bool) -> config_dict.ConfigDict:
+  """train.masked_encoder's config for the prior's encoder. The GPU preset is seed 001's
+  model (d = 256, 4 layers, 8 heads, 30 epochs, batch 128) over an 8-step window (the
+  robot runs at 10 Hz, TaMeSo-bot's H = 15 at 50 Hz spans 0.3 s); the CPU preset is small."""
+  cfg = masked_encoder_config.get_config()
+  cfg.workdir = ""
+  cfg.data_dir = ""
+  cfg.model.window = 8
+  if not gpu:
+    cfg.model.update(content_dim=56, layers=2, heads=4, ffn_dim=128)
+    cfg.update(epochs=3, batch_size=64, learning_rate=3e-4)
+  return cfg
 
 
 def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
@@ -43,7 +58,14 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
       env=config_dict.create(ctrl_dt=0.1, episode_length=80, timestep=0.005, action_scale=0.004,
                              audio=False),
       task=residual_task.default_config(),
-      prior=config_dict.create(mode="vinn", k=5),   # or mode="random_of_k", k=3 (TaMeSo-bot)
+      prior=config_dict.create(
+          mode="vinn", k=5,             # or mode="random_of_k", k=3 (TaMeSo-bot)
+          # "none": raw tared taxels and F/T; "masked_trajectory": TaMeSo-bot's encoder over
+          # the last window steps, trained (or resumed) in encoder.workdir (default
+          # <workdir>/encoder) on the robot-rate demonstrations, or loaded from there
+          encoder="none",
+          encoder_config=_encoder_config(gpu),
+      ),
       ppo=config_dict.create(
           num_timesteps=2_000_000 if gpu else 10_240,
           num_envs=2048 if gpu else 32,

@@ -20,10 +20,15 @@ MODALITY_INPUTS = {"none": ("pose",), "T": ("pose", "tactile", "ft"), "A": ("pos
                    "T+A": ("pose", "tactile", "ft", "audio")}
 
 
-def inputs_for(modality: str) -> tuple[str, ...]:
+def inputs_for(modality: str, encoder: bool = False) -> tuple[str, ...]:
+  """The memory's inputs; with `encoder`, the masked-trajectory-encoder features of the
+  window (taxels, F/T and poses) stand in for the raw taxels and F/T."""
   if modality not in MODALITY_INPUTS:
     raise ValueError(f"modality must be one of {sorted(MODALITY_INPUTS)}, got {modality!r}")
-  return MODALITY_INPUTS[modality]
+  names = MODALITY_INPUTS[modality]
+  if encoder and "tactile" in names:
+    names = tuple("encoder" if n == "tactile" else n for n in names if n != "ft")
+  return names
 
 
 @struct.dataclass

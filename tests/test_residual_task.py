@@ -65,7 +65,8 @@ def test_robot_rate_actions_are_the_retargeted_pose_deltas():
   pose[:, 3] = 1.0
   tactile = np.zeros((61, 9, 4))
   tactile[:, :, 1] = 2.0 + t[:, None]
-  arrays = {"observations/ee_pose": pose, "observations/ft": np.ones((61, 6)),
+  arrays = {"observations/ee_pose": pose, "observations/gripper_pose": pose,
+            "observations/ft": np.ones((61, 6)),
             "observations/tactile/left": tactile, "observations/tactile/right": tactile}
   attrs = {"fps": 60.0, "hole_pos": [0.002, 0.0, 0.0], "episode_index": 0}
   out = retarget.robot_rate_episode(arrays, attrs, ctrl_dt=0.1, action_scale=0.004,
@@ -123,8 +124,10 @@ def _synthetic_demos(rng, d=4, t=6):
   hand[..., 2] = np.linspace(0.03, 0.0, t)[None] + 0.001 * rng.normal(size=(d, t))
   action = np.zeros((d, t, 6), np.float32)
   action[..., 2] = -0.5
+  quat = np.zeros((d, t, 4), np.float32)
+  quat[..., 0] = 1.0
   return retarget.RobotRateDemos(
-      hand_rel=hand, tactile=rng.normal(size=(d, t, 2, 9, 3)).astype(np.float32),
+      hand_rel=hand, hand_quat=quat, gripper_rel=np.concatenate([hand, quat], -1), tactile=rng.normal(size=(d, t, 2, 9, 3)).astype(np.float32),
       ft=rng.normal(size=(d, t, 6)).astype(np.float32), audio=None, action=action,
       hole_pos=rng.normal(scale=0.005, size=(d, 3)).astype(np.float32),
       length=np.full(d, t), success=np.ones(d, bool))
@@ -190,3 +193,49 @@ def test_resume_restores_the_checkpointed_params_and_trains_the_remaining_steps(
   del saved
   with open(os.path.join(run_dir, "done.json")) as f:
     assert json.load(f)["resumed_from"] == 40
+
+
+# -- the masked-trajectory-encoder prior -------------------------------------------------
+
+def test_query_window_from_the_env_history_equals_the_memory_window():
+  from models import encoder_prior
+  demos = _synthetic_demos(np.random.default_rng(3), d=1, t=6)
+  demos = demos.replace(action=np.random.default_rng(4).uniform(-1, 1, (1, 6, 6)).astype(np.float32))
+  window, t = 4, 2                                   # a window reaching before the start
+  memory = encoder_prior.memory_windows(demos, window, pad=1)
+  # the env's history after t steps: frames (obs_j, action that led to obs_j), oldest
+  # first, the reset frame repeated before the start with zero actions
+  frames = [max(j, 0) for j in range(t - 5, t + 1)]   # history of 6 frames
+  hole = np.asarray(demos.hole_pos[0])
+  history = {
+      "tactile": demos.tactile[0][frames], "ft": demos.ft[0][frames],
+      "ee_pose": np.concatenate([demos.hand_rel[0][frames] + hole, demos.hand_quat[0][frames]], -1),
+      "gripper_pose": demos.gripper_rel[0][frames] + np.concatenate([hole, np.zeros(4)]),
+      "action": np.stack([demos.action[0][j - 1] if j > 0 and j - 1 >= 0 and k >= 5 - t
+                          else np.zeros(6) for k, j in enumerate(range(t - 5, t + 1))])}
+  info = {"hole_estimate": hole, "tactile_rest": np.zeros((2, 9, 3)), "ft_rest": np.zeros(6)}
+  query = encoder_prior.query_window(jax.tree.map(jnp.asarray, history), info, window, pad=1)
+  for k in encoder_prior.STREAMS:
+    expected = memory[k][t].copy()
+    if k == "action":
+      expected[-1] = 0.0                             # unknown now; the encoder masks it
+    np.testing.assert_allclose(query[k][0], expected, atol=1e-6, err_msg=k)
+
+
+def test_encoder_checkpoint_of_another_config_is_refused_naming_the_key(tmp_path):
+  cfg = residual_config.get_config()
+  cfg.workdir = str(tmp_path)
+  enc = cfg.prior.encoder_config
+  enc.update(epochs=1, batch_size=8, log_every=1, checkpoint_every=1)
+  enc.model.update(content_dim=8, spatial_dim=8, layers=1, heads=2, ffn_dim=8, window=3)
+  cfg.task.history = 3
+  cfg.task.reward.ot_window = 3
+  demos = _synthetic_demos(np.random.default_rng(5), d=5, t=6)
+  encoder = residual.train_encoder(cfg, demos, ctrl_dt=0.1)
+  assert encoder.window == 3
+  features = encoder.encode(jax.tree.map(jnp.asarray, __import__("models.encoder_prior",
+      fromlist=["x"]).memory_windows(demos, 3, encoder.pad)))
+  assert features.shape == (30, 16) and np.isfinite(np.asarray(features)).all()
+  cfg.prior.encoder_config.model.layers = 2
+  with pytest.raises(ValueError, match=r"model\.layers: checkpoint 1, config 2"):
+    residual.train_encoder(cfg, demos, ctrl_dt=0.1)

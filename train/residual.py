@@ -39,6 +39,9 @@ from mjx_tactile import envs
 from mjx_tactile.datasets import retarget
 from mjx_tactile.envs import residual_task
 from mjx_tactile.envs import training as training_wrappers
+from mjx_tactile.datasets import episodes as episode_files
+from models import encoder_prior
+from models import masked_trajectory_encoder as mte
 from models import retrieval_prior
 from train import brax_compat
 from train import residual_report
@@ -125,12 +128,52 @@ def build_prior(cfg: config_dict.ConfigDict, base, modality: str, command: str):
     raise ValueError(f"{cfg.demos.dir} holds no audio, which modality {modality!r} needs; "
                      f"record it with: {command.split(' --set')[0]} --set audio=true "
                      "(into a new directory)")
+  steps = retrieval_prior.memory_steps(demos)
+  encoder = None
+  if cfg.prior.encoder == "masked_trajectory":
+    encoder = train_encoder(cfg, demos, base.config.ctrl_dt)
+    windows = encoder_prior.memory_windows(demos, encoder.window, encoder.pad)
+    encode = jax.jit(encoder.encode)
+    steps["encoder"] = np.concatenate([
+        np.asarray(encode({k: v[i:i + 256] for k, v in windows.items()}))
+        for i in range(0, len(windows["action"]), 256)])
+  elif cfg.prior.encoder != "none":
+    raise ValueError(f"prior.encoder must be 'none' or 'masked_trajectory', got {cfg.prior.encoder!r}")
   prior = retrieval_prior.RetrievalPrior.create(
-      retrieval_prior.memory_steps(demos), retrieval_prior.inputs_for(modality),
+      steps, retrieval_prior.inputs_for(modality, encoder is not None),
       k=cfg.prior.k, mode=cfg.prior.mode)
   print(f"[residual] prior: {cfg.prior.mode}, k={cfg.prior.k}, {prior.size} steps from "
         f"{len(demos.length)} successful demonstrations, inputs {prior.names}")
-  return prior, demos
+  return prior, demos, encoder
+
+
+def train_encoder(cfg, demos, ctrl_dt: float):
+  """TaMeSo-bot's encoder on the robot-rate demonstrations: trained, resumed, or (when its
+  workdir holds a finished run of the same config) loaded. A checkpoint of another
+  config is refused by train.masked_encoder, naming the differing keys."""
+  from models import trajectory_windows
+  from train import masked_encoder
+
+  enc = config_dict.ConfigDict(cfg.prior.encoder_config.to_dict())
+  workdir = os.path.abspath(cfg.workdir)
+  enc.data_dir = os.path.join(workdir, "robot_rate_demos")
+  enc.workdir = enc.workdir or os.path.join(workdir, "encoder")
+  if enc.model.window > cfg.task.history:
+    raise ValueError(f"prior.encoder_config.model.window ({enc.model.window}) must be <= "
+                     f"task.history ({cfg.task.history})")
+  if not (os.path.isdir(enc.data_dir) and episode_files.episode_files(enc.data_dir)):
+    encoder_prior.write_robot_rate_dataset(demos, enc.data_dir, 1.0 / ctrl_dt)
+  print(f"[residual] masked trajectory encoder in {enc.workdir} (data {enc.data_dir})")
+  _, state = masked_encoder.train_and_evaluate(enc, enc.workdir, progress=True)
+  files = episode_files.episode_files(enc.data_dir)
+  train_files, _ = masked_encoder._split(files, enc.train_fraction, enc.seed)
+  stats = trajectory_windows.normaliser(
+      trajectory_windows.load_windows(train_files, enc.model.window, enc.pad))
+  return encoder_prior.WindowEncoder(
+      params=state.params, mean={k: jnp.asarray(stats[k][0]) for k in encoder_prior.STREAMS},
+      std={k: jnp.asarray(stats[k][1]) for k in encoder_prior.STREAMS},
+      model=mte.from_config(enc.model), pad=list(retarget.PADS).index(enc.pad),
+      window=enc.model.window)
 
 
 def task_config(cfg: config_dict.ConfigDict, variant: dict) -> config_dict.ConfigDict:
@@ -410,9 +453,9 @@ def evaluate_all(cfg, variants: list[str], workdir: str, progress: bool = True) 
     for modality in modalities:
       needs_audio = modality in ("A", "T+A")
       base = envs.make("PegInsertion", **env_overrides(cfg, condition, needs_audio))
-      prior, demos = _PRIORS[modality]
+      prior, demos, encoder = _PRIORS[modality]
       task = task_config(cfg, {"kind": "residual", "scheme": "task", "modality": modality})
-      env = residual_task.build(base, task, prior, demos)
+      env = residual_task.build(base, task, prior, demos, encoder=encoder)
       net, fresh = init_params(cfg, env, network_factory(cfg))
       record = cfg.video.episodes if video is None and split == "seen" else 0
       evaluator = make_evaluator(env, net, cfg.env.episode_length, cfg.env.ctrl_dt, record)
@@ -448,14 +491,14 @@ def evaluate_all(cfg, variants: list[str], workdir: str, progress: bool = True) 
 
 def env_for_variant(cfg, variant: dict, base):
   """The env a variant trains on: the residual task, or the prior-free PPO baseline."""
-  prior, demos = _PRIORS[variant["modality"]]
+  prior, demos, encoder = _PRIORS[variant["modality"]]
   task = task_config(cfg, variant)
   if variant["kind"] == "ppo":
     return residual_task.build(base, task, None, demos if task.reward.scheme != "task" else None)
-  return residual_task.build(base, task, prior, demos)
+  return residual_task.build(base, task, prior, demos, encoder=encoder)
 
 
-_PRIORS: dict = {}   # modality -> (RetrievalPrior, RobotRateDemos), built once per run
+_PRIORS: dict = {}   # modality -> (RetrievalPrior, RobotRateDemos, WindowEncoder | None)
 
 
 def run(cfg: config_dict.ConfigDict, resume: bool = False, progress: bool = True) -> dict:

@@ -24,6 +24,8 @@ class RobotRateDemos:
   """D demonstrations on a common robot-rate grid of T steps (shorter ones padded with
   their last step, which holds the inserted peg)."""
   hand_rel: np.ndarray      # [D, T, 3] retargeted hand position minus the hole position, m
+  hand_quat: np.ndarray     # [D, T, 4] hand orientation (w, x, y, z)
+  gripper_rel: np.ndarray   # [D, T, 7] gripper position minus the hole position, quaternion
   tactile: np.ndarray       # [D, T, pads, N, 3] taxel forces F_n, F_t1, F_t2 minus the first, N
   ft: np.ndarray            # [D, T, 6] wrist F/T minus its first reading
   audio: np.ndarray | None  # [D, T, 64] log-mel averaged over frames, when recorded
@@ -35,7 +37,8 @@ class RobotRateDemos:
   def steps(self) -> dict[str, np.ndarray]:
     """Every real step of every demonstration, flattened to [M, ...]."""
     valid = np.arange(self.hand_rel.shape[1])[None] < self.length[:, None]
-    out = {"hand_rel": self.hand_rel[valid], "tactile": self.tactile[valid],
+    out = {"hand_rel": self.hand_rel[valid], "hand_quat": self.hand_quat[valid],
+           "gripper_rel": self.gripper_rel[valid], "tactile": self.tactile[valid],
            "ft": self.ft[valid], "action": self.action[valid]}
     if self.audio is not None:
       out["audio"] = self.audio[valid]
@@ -66,8 +69,12 @@ def robot_rate_episode(arrays: dict, attrs: dict, ctrl_dt: float, action_scale: 
   tactile = np.stack([arrays[f"observations/tactile/{p}"][..., 1:] for p in PADS], axis=1)
   tactile = tactile - tactile[:1]       # tared, as the robot tares its pads at reset
   ft = arrays["observations/ft"] - arrays["observations/ft"][:1]
-  out = {"hand_rel": hand - np.asarray(attrs["hole_pos"]), "tactile": resample(tactile),
-         "ft": resample(ft), "action": action}
+  hole = np.asarray(attrs["hole_pos"])
+  quat = resample(arrays["observations/ee_pose"][:, 3:])
+  gripper = resample(arrays["observations/gripper_pose"])
+  gripper[:, :3] += hand - cleaned - hole     # retargeted, hole-relative
+  out = {"hand_rel": hand - hole, "hand_quat": quat / np.linalg.norm(quat, axis=1, keepdims=True),
+         "gripper_rel": gripper, "tactile": resample(tactile), "ft": resample(ft), "action": action}
   if "observations/audio" in arrays:
     out["audio"] = resample(arrays["observations/audio"].mean(axis=1))
   return out
@@ -100,7 +107,8 @@ def load_robot_rate(directory: str, ctrl_dt: float, action_scale: float, robot_n
   action = stack("action")
   for i, n in enumerate(length):
     action[i, n:] = 0.0     # after the end a demonstration holds still
-  return RobotRateDemos(hand_rel=stack("hand_rel"), tactile=stack("tactile"), ft=stack("ft"),
+  return RobotRateDemos(hand_rel=stack("hand_rel"), hand_quat=stack("hand_quat"),
+                        gripper_rel=stack("gripper_rel"), tactile=stack("tactile"), ft=stack("ft"),
                         audio=stack("audio") if has_audio else None, action=action,
                         hole_pos=np.stack(hole).astype(np.float32), length=length,
                         success=np.array(success))

@@ -250,14 +250,21 @@ class ResidualInsertion(Wrapper):
 
 
 def build(base, cfg: config_dict.ConfigDict, prior=None, demos=None, alpha: float | None = None,
-          prior_gain: float = 1.0) -> ResidualInsertion:
+          prior_gain: float = 1.0, encoder=None) -> ResidualInsertion:
   """The full task stack over `base` (a PegInsertion). `prior` is a
   `models.retrieval_prior.RetrievalPrior`; with None (or prior_gain 0) there is no prior
-  and the policy acts alone (alpha defaults to 1 then)."""
+  and the policy acts alone (alpha defaults to 1 then). `encoder`, a
+  `models.encoder_prior.WindowEncoder`, embeds the history window for a prior whose
+  memory has an "encoder" input."""
   from mjx_tactile.envs.residual import ResidualWrapper
-  from models import retrieval_prior
+  from models import encoder_prior, retrieval_prior
 
   validate(cfg)
+  if prior is not None and "encoder" in prior.names:
+    if encoder is None:
+      raise ValueError("the prior's memory holds encoder features: pass its WindowEncoder")
+    if encoder.window > cfg.history:
+      raise ValueError(f"history ({cfg.history}) must be >= the encoder window ({encoder.window})")
   if cfg.modality in ("A", "T+A") and not base.config.audio:
     raise ValueError(f"modality {cfg.modality!r} needs the env's audio: set env audio=True")
   context = TaskContext(base, cfg)
@@ -271,6 +278,9 @@ def build(base, cfg: config_dict.ConfigDict, prior=None, demos=None, alpha: floa
       obs, info = state.obs, state.info
       query = retrieval_prior.query_inputs(hand_relative(obs, info), obs["tactile"] - info["tactile_rest"],
                                            obs["ft"] - info["ft_rest"], obs.get("audio"))
+      if encoder is not None:
+        window = encoder_prior.query_window(info["history"], info, encoder.window, encoder.pad)
+        query["encoder"] = encoder.encode(window)[0]
       return prior.act(query, jax.random.fold_in(info["rng"], info["step_count"]))
 
   if alpha is None:
