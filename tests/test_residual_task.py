@@ -239,3 +239,14 @@ def test_encoder_checkpoint_of_another_config_is_refused_naming_the_key(tmp_path
   cfg.prior.encoder_config.model.layers = 2
   with pytest.raises(ValueError, match=r"model\.layers: checkpoint 1, config 2"):
     residual.train_encoder(cfg, demos, ctrl_dt=0.1)
+
+
+def test_non_finite_params_are_never_checkpointed_and_the_last_good_one_stays(tmp_path):
+  checkpoints = residual.PPOCheckpoints(str(tmp_path / "ckpt"))
+  good = {"w": jnp.ones(3)}
+  checkpoints.save(10, good)
+  with pytest.raises(FloatingPointError, match=r"env step 20.*step 10"):
+    checkpoints.save(20, {"w": jnp.array([1.0, jnp.nan, 0.0])})
+  restored, step = checkpoints.latest(good)
+  assert step == 10
+  np.testing.assert_array_equal(restored["w"], good["w"])
