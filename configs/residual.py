@@ -67,10 +67,10 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
           encoder_config=_encoder_config(gpu),
       ),
       ppo=config_dict.create(
-          num_timesteps=2_000_000 if gpu else 10_240,
-          num_envs=2048 if gpu else 32,
-          batch_size=512 if gpu else 32,
-          num_minibatches=32 if gpu else 4,
+          num_timesteps=3_000_000 if gpu else 10_240,
+          num_envs=1024 if gpu else 32,
+          batch_size=256 if gpu else 32,
+          num_minibatches=8 if gpu else 4,   # env steps per update: batch x unroll x minibatches
           unroll_length=10,
           num_updates_per_batch=4,
           learning_rate=3e-4,
