@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from mjx_tactile.datasets import episodes as episode_files
 from models import byol
+from train import data_parallel
 from train.run_directory import RunDirectory
 
 FIXED_KEYS = ("modality", "model", "batch_size", "learning_rate", "seed", "pad")
@@ -82,6 +83,9 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
   state, resumed = run.restore_or(state)
   if resumed:
     print(f"[byol] resumed from step {int(state.step)}")
+  mesh = data_parallel.data_mesh()
+  data_parallel.check_batch(batch_size, mesh)
+  state = data_parallel.replicate(state, mesh)
   base = jax.random.PRNGKey(config.seed + 7)
   decay = config.model.ema_decay
 
@@ -102,7 +106,8 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
   for step in range(int(state.step), total_steps):
     epoch, i = divmod(step, steps_per_epoch)
     order = np.random.default_rng([config.seed, epoch]).permutation(n)
-    state, loss = train_step(state, jnp.asarray(data[order[i * batch_size:(i + 1) * batch_size]]))
+    batch = data_parallel.shard_batch(jnp.asarray(data[order[i * batch_size:(i + 1) * batch_size]]), mesh)
+    state, loss = train_step(state, batch)
     run.check_finite(float(loss), step)
     done = step + 1
     if done % config.log_every == 0 or done == total_steps:

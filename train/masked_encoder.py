@@ -22,6 +22,7 @@ from tqdm import tqdm
 from mjx_tactile.datasets import episodes as episode_files
 from models import masked_trajectory_encoder as mte
 from models import trajectory_windows
+from train import data_parallel
 from train.run_directory import RunDirectory
 
 FIXED_KEYS = ("model", "batch_size", "learning_rate", "seed", "pad", "train_fraction")
@@ -110,6 +111,9 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
   state, resumed = run.restore_or(state)
   if resumed:
     print(f"[masked_encoder] resumed from step {int(state.step)}")
+  mesh = data_parallel.data_mesh()
+  data_parallel.check_batch(batch_size, mesh)
+  state = data_parallel.replicate(state, mesh)
   train_step = make_train_step(model, tx, config.seed, config.model.max_mask_ratio)
   eval_step = make_eval_step(model, config.seed, config.model.max_mask_ratio)
 
@@ -126,7 +130,8 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
   for step in range(start, total_steps):
     epoch, i = divmod(step, steps_per_epoch)
     order = np.random.default_rng([config.seed, epoch]).permutation(n_train)
-    batch = trajectory_windows.as_batch(train, order[i * batch_size:(i + 1) * batch_size], stats)
+    batch = data_parallel.shard_batch(trajectory_windows.as_batch(
+        train, order[i * batch_size:(i + 1) * batch_size], stats), mesh)
     state, loss = train_step(state, batch)
     run.check_finite(float(loss), step)
     done = step + 1
