@@ -39,3 +39,31 @@ def test_the_shim_is_still_needed():
   out = subprocess.run([sys.executable, "-c", "import jax; print(hasattr(jax, 'device_put_replicated'))"],
                        capture_output=True, text=True, check=True).stdout.strip()
   assert out == "False"
+
+
+def test_brax_ppo_runs_on_4_devices_through_the_shim_and_our_auto_reset():
+  # brax PPO pmaps over every local device; this is the path `train.residual` takes on a
+  # multi-GPU host, here on 4 forced CPU devices in a fresh interpreter
+  import os
+  import subprocess
+  import sys
+  code = (
+      "import jax\n"
+      "assert jax.local_device_count() == 4\n"
+      "from train import brax_compat; brax_compat.install()\n"
+      "from brax import envs\n"
+      "from brax.training.agents.ppo import train as ppo\n"
+      "from mjx_tactile.envs import training\n"
+      "seen = []\n"
+      "ppo.train(environment=envs.get_environment('fast'), num_timesteps=1024, episode_length=16,\n"
+      "          num_envs=16, batch_size=16, num_minibatches=2, unroll_length=4,\n"
+      "          num_updates_per_batch=1, num_evals=2, seed=0, run_evals=False,\n"
+      "          wrap_env_fn=training.wrap_for_training,\n"
+      "          progress_fn=lambda step, m: seen.append((step, m.get('training/sps'))))\n"
+      "print('steps', seen[-1][0])\n")
+  env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": os.getcwd(),
+         "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+  out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                       timeout=300)
+  assert out.returncode == 0, out.stderr[-3000:]
+  assert int(out.stdout.split()[-1]) >= 1024

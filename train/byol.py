@@ -131,6 +131,8 @@ def _finite_or_none(x) -> float | None:
 
 def main(argv):
   del argv
+  from train import distributed
+  distributed.maybe_initialize()
   train_and_evaluate(_CONFIG.value)
 
 

@@ -159,6 +159,8 @@ def _finite_or_none(x) -> float | None:
 
 def main(argv):
   del argv
+  from train import distributed
+  distributed.maybe_initialize()
   train_and_evaluate(_CONFIG.value)
 
 

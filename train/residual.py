@@ -238,6 +238,12 @@ def train_variant(cfg, name: str, variant: dict, env, workdir: str, resume: bool
 
   brax_compat.install()
   p = cfg.ppo
+  devices = jax.device_count()   # brax pmaps over every local device of every process
+  if p.num_envs % devices:
+    raise ValueError(f"ppo.num_envs ({p.num_envs}) must be a multiple of the {devices} devices")
+  if (p.batch_size * p.num_minibatches) % p.num_envs:
+    raise ValueError(f"ppo.batch_size x ppo.num_minibatches ({p.batch_size} x {p.num_minibatches})"
+                     f" must be a multiple of ppo.num_envs ({p.num_envs})")
   run_dir = os.path.join(workdir, "variants", name)
   done_path = os.path.join(run_dir, "done.json")
   if os.path.exists(done_path):
@@ -555,6 +561,8 @@ def _check_config(cfg, workdir: str) -> None:
 
 def main(argv):
   del argv
+  from train import distributed
+  distributed.maybe_initialize()
   from absl import logging
   logging.set_verbosity(logging.WARNING)
   # compiled MJX steps are reused by later runs and by --resume
