@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 import mjx_tactile
+from brax.envs.base import Env, State
+
 from mjx_tactile.envs.residual import ResidualWrapper
 
 
@@ -39,10 +41,36 @@ def test_zero_residual_is_exactly_the_prior(env):
   np.testing.assert_array_equal(np.asarray(q_w), np.asarray(q_p))
 
 
+class _Recorder(Env):
+  """A stand-in env that keeps the action it was stepped with (no physics to compile)."""
+
+  def reset(self, rng):
+    return State(pipeline_state=jnp.zeros(()), obs=jnp.zeros(2), reward=jnp.zeros(()),
+                 done=jnp.zeros(()), metrics={}, info={"last": jnp.zeros(6)})
+
+  def step(self, state, action):
+    return state.replace(info={**state.info, "last": action})
+
+  observation_size, action_size, backend = 2, 6, "none"
+
+
 def test_residual_is_scaled_and_clipped_and_alpha_checked(env):
-  wrapped = ResidualWrapper(env, lambda s: jnp.full(6, 0.9), alpha=0.5)
+  wrapped = ResidualWrapper(_Recorder(), lambda s: jnp.full(6, 0.9), alpha=0.5)
   state = wrapped.reset(jax.random.PRNGKey(1))
   out = jax.jit(wrapped.step)(state, jnp.array([0.1, -1.0, 1.0, 0.0, 0.0, 0.0]))
-  np.testing.assert_allclose(out.info["executed_action"], [0.95, 0.4, 1.0, 0.9, 0.9, 0.9], rtol=1e-6)
+  expected = [0.95, 0.4, 1.0, 0.9, 0.9, 0.9]
+  np.testing.assert_allclose(out.info["executed_action"], expected, rtol=1e-6)
+  np.testing.assert_allclose(out.info["last"], expected, rtol=1e-6)   # what the env got
+  # prior_gain 0: the policy acts alone, and the prior's fields read zero
+  alone = ResidualWrapper(_Recorder(), lambda s: (jnp.full(6, 0.9), jnp.ones(())), alpha=1.0,
+                          prior_gain=0.0)
+  out = alone.step(alone.reset(jax.random.PRNGKey(2)), jnp.full(6, 0.25))
+  np.testing.assert_allclose(out.info["executed_action"], 0.25)
+  assert float(out.info["prior_distance"]) == 0.0
+  # reset_with overrides alpha for one episode (the evaluator's prior-alone run)
+  s = wrapped.reset_with(jax.random.PRNGKey(3), 0.0, 1.0)
+  np.testing.assert_allclose(wrapped.step(s, jnp.ones(6)).info["executed_action"], 0.9)
   with pytest.raises(ValueError, match="alpha"):
     ResidualWrapper(env, _prior, alpha=1.5)
+  with pytest.raises(ValueError, match="prior_gain"):
+    ResidualWrapper(env, _prior, alpha=0.5, prior_gain=0.5)
