@@ -119,17 +119,18 @@ def ordering_sentences(results: list) -> list[str]:
     prior = by.get(("prior", split, condition))
     if prior is None:
       continue
-    lo, _ = r["ci95"]
-    _, prior_hi = prior["ci95"]
+    lo, hi = r["ci95"]
+    prior_lo, prior_hi = prior["ci95"]
     diff = r["success_rate"] - prior["success_rate"]
     if lo > prior_hi:
       verdict = "better than the prior alone (95% intervals do not overlap)"
-    elif diff > 0:
-      verdict = "higher than the prior alone, but the 95% intervals overlap"
+    elif hi < prior_lo:
+      verdict = "worse than the prior alone (95% intervals do not overlap)"
     elif diff == 0:
       verdict = "equal to the prior alone"
     else:
-      verdict = "lower than the prior alone"
+      verdict = (f"{'higher' if diff > 0 else 'lower'} than the prior alone, but the 95% "
+                 "intervals overlap: no measurable difference")
     out.append(f"{variant} on {split} ({condition}): {100 * r['success_rate']:.1f}% vs "
                f"{100 * prior['success_rate']:.1f}% for the prior: {verdict}.")
   return out
