@@ -1,7 +1,5 @@
 """The brax compat shim: the drop-in's semantics, and a real brax PPO run through it."""
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np

@@ -264,7 +264,7 @@ def _config(datasets, workdir, variants):
 
 def test_end_to_end_writes_report_results_and_plots(datasets, tmp_path):
   cfg = _config(datasets, tmp_path, "naive,no_masking,full,window_5,pose_only,tactile_audio")
-  results = job.evaluate(cfg)
+  job.evaluate(cfg)
   for name in ("report.md", "results.json", "config.json"):
     assert os.path.getsize(tmp_path / name) > 100
   for name in ("cdf_position.png", "cdf_rotation.png"):

@@ -5,7 +5,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import mjx_tactile
 from brax.envs.base import Env, State
 
 from mjx_tactile.envs.residual import ResidualWrapper
