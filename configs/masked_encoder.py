@@ -10,6 +10,9 @@ def get_config() -> config_dict.ConfigDict:
       data_dir="data/peg",             # episodes written by `python -m mjx_tactile.demos`
       workdir="runs/masked_encoder",
       pad="left",                      # the PapillArray pad whose 3x3 taxels are tokens
+      # "masked" (TaMeSo-bot) or "autoencoder": nothing hidden, everything reconstructed
+      # (seed 001's "w/o masking" ablation)
+      objective="masked",
       model=masked_trajectory_encoder.default_config(),
       learning_rate=1e-4,
       batch_size=128,

@@ -86,3 +86,16 @@ def test_nan_loss_stops_the_run_and_keeps_the_last_checkpoint(tmp_path):
   with pytest.raises(FloatingPointError, match=r"step 7; the last good checkpoint \(step 3\)"):
     run.check_finite(float("nan"), 7)
   assert os.path.isdir(tmp_path / "checkpoints" / "3")
+
+
+def test_autoencoder_objective_reconstructs_every_token_and_learns(data, tmp_path):
+  cfg = _config(data, tmp_path / "ae", 4)
+  cfg.objective = "autoencoder"
+  metrics, _ = job.train_and_evaluate(cfg, progress=False)
+  rows = open(tmp_path / "ae" / "metrics.csv").read().splitlines()
+  losses = [float(r.split(",")[2]) for r in rows[1:]]
+  assert losses[0] > 0 and losses[-1] < losses[0]   # a mask ratio of 0 would give 0 loss
+  assert np.isfinite(metrics["val_loss"]) and metrics["val_loss"] > 0
+  cfg.objective = "denoising"
+  with pytest.raises(ValueError, match="objective"):
+    job.train_and_evaluate(cfg, progress=False)

@@ -12,8 +12,8 @@ rolled out along unseen sequences in three modes; MSE of normalised actions.
 `config.workdir` receives config.json, results.json, report.md and CDF plots; every
 trained encoder has its own run directory under `encoders/`, so a rerun resumes or skips
 it. The "w/o masking" variant is an autoencoder: every token visible, every token
-reconstructed (`train_autoencoder`); a mask ratio of 0 in `train.masked_encoder` would
-reconstruct nothing and leave the loss at 0.
+reconstructed (`train.masked_encoder` with `objective="autoencoder"`); a mask ratio of 0
+would reconstruct nothing and leave the loss at 0.
 """
 
 import contextlib
@@ -25,9 +25,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 from ml_collections import config_dict
-from tqdm import tqdm
 
 from configs import byol_tactile as byol_config_file
 from configs import masked_encoder as masked_config_file
@@ -40,7 +38,6 @@ from models import retrieval_eval
 from models import trajectory_windows
 from train import byol as byol_job
 from train import masked_encoder as masked_job
-from train.run_directory import RunDirectory
 
 
 class TamesoVariant(NamedTuple):
@@ -211,81 +208,8 @@ def encoder_config(config, name: str) -> config_dict.ConfigDict:
   cfg.model.update(window=tameso_window(config, name), w_ft=0.0 if "ft" in variant.zeroed else w_ft,
                    w_arm=0.0 if "arm" in variant.zeroed else w_arm,
                    w_grip=0.0 if "grip" in variant.zeroed else w_grip)
-  if variant.kind == "autoencoder":
-    cfg.model.max_mask_ratio = 0.0
+  cfg.objective = "autoencoder" if variant.kind == "autoencoder" else "masked"
   return cfg
-
-
-def train_autoencoder(config: config_dict.ConfigDict, progress: bool = True):
-  """Seed 001's "w/o masking": `train.masked_encoder.train_and_evaluate` with every token
-  visible and every taxel and action token reconstructed; the same split, windows,
-  normalisation, model, optimiser, run directory and exact resume. Returns (metrics, state)."""
-  t0 = time.perf_counter()
-  files = episode_files.episode_files(config.data_dir)
-  train_files, val_files = masked_job._split(files, config.train_fraction, config.seed)
-  window = config.model.window
-  train = trajectory_windows.load_windows(train_files, window, config.pad)
-  val = trajectory_windows.load_windows(val_files, window, config.pad)
-  stats = trajectory_windows.normaliser(train)
-  n_train = len(train["episode"])
-  batch_size = min(config.batch_size, n_train)
-  steps_per_epoch = n_train // batch_size
-  total_steps = steps_per_epoch * config.epochs
-  model = mte.from_config(config.model)
-  tx = optax.adam(config.learning_rate)
-  sample = trajectory_windows.as_batch(train, np.arange(batch_size), stats)
-  params = model.init(jax.random.PRNGKey(config.seed), sample, mte.query_mask(batch_size, window))
-  state = masked_job.TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=tx.init(params))
-  run = RunDirectory(config.workdir, config, fixed=masked_job.FIXED_KEYS, keep=config.keep_checkpoints,
-                     columns=("epoch", "train_loss", "val_loss", "seconds"))
-  state, _ = run.restore_or(state)
-  base = jax.random.PRNGKey(config.seed)
-
-  def loss_fn(params, batch, rng, deterministic):
-    b, h = batch.action.shape[:2]
-    hidden = jnp.zeros((b, h, mte.TOKENS_PER_STEP), bool)
-    _, recon = model.apply(params, batch, hidden, deterministic=deterministic, rngs={"dropout": rng})
-    return mte.reconstruction_loss(batch, ~hidden, recon)
-
-  @jax.jit
-  def train_step(state, batch):
-    loss, grads = jax.value_and_grad(loss_fn)(state.params, batch,
-                                              jax.random.fold_in(base, state.step), False)
-    updates, opt_state = tx.update(grads, state.opt_state, state.params)
-    return masked_job.TrainState(step=state.step + 1, params=optax.apply_updates(state.params, updates),
-                                 opt_state=opt_state), loss
-
-  eval_loss = jax.jit(lambda p, batch: loss_fn(p, batch, base, True))
-
-  def validate(params) -> float:
-    n_val = len(val["episode"])
-    return float(np.mean([float(eval_loss(params, trajectory_windows.as_batch(
-        val, np.arange(s, min(s + batch_size, n_val)), stats))) for s in range(0, n_val, batch_size)]))
-
-  bar = tqdm(total=total_steps, initial=int(state.step), desc="autoencoder (w/o masking)",
-             unit="step", disable=not progress)
-  loss = jnp.nan
-  for step in range(int(state.step), total_steps):
-    epoch, i = divmod(step, steps_per_epoch)
-    order = np.random.default_rng([config.seed, epoch]).permutation(n_train)
-    state, loss = train_step(state, trajectory_windows.as_batch(
-        train, order[i * batch_size:(i + 1) * batch_size], stats))
-    run.check_finite(float(loss), step)
-    done = step + 1
-    if done % config.log_every == 0 or done == total_steps:
-      run.log(done, epoch=epoch, train_loss=float(loss),
-              val_loss=validate(state.params) if done == total_steps else "",
-              seconds=time.perf_counter() - t0)
-      bar.set_postfix(loss=f"{float(loss):.4f}")
-    if done % config.checkpoint_every == 0 or done == total_steps:
-      run.save(done, state)
-    bar.update(1)
-  bar.close()
-  metrics = {"step": int(state.step), "train_loss": float(loss), "val_loss": validate(state.params),
-             "seconds": time.perf_counter() - t0}
-  run.write_json("final_metrics.json", metrics)
-  run.close()
-  return metrics, state
 
 
 def _encode(fn, params, windows, index, stats, chunk=512) -> np.ndarray:
@@ -326,10 +250,7 @@ def evaluate_tameso(config, names: list[str], timings: dict) -> dict:
         fn = jax.jit(lambda _, batch: retrieval_eval.naive_features(batch))
         params = None
       else:
-        if variant.kind == "masked":
-          training, state = masked_job.train_and_evaluate(cfg, progress=config.progress)
-        else:
-          training, state = train_autoencoder(cfg, progress=config.progress)
+        training, state = masked_job.train_and_evaluate(cfg, progress=config.progress)
         model = mte.from_config(cfg.model)
         fn = jax.jit(lambda p, batch: mte.represent(model, p, batch))
         params = state.params

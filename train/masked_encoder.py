@@ -25,7 +25,19 @@ from models import trajectory_windows
 from train import data_parallel
 from train.run_directory import RunDirectory
 
-FIXED_KEYS = ("model", "batch_size", "learning_rate", "seed", "pad", "train_fraction")
+FIXED_KEYS = ("model", "batch_size", "learning_rate", "seed", "pad", "train_fraction", "objective")
+OBJECTIVES = ("masked", "autoencoder")
+
+
+def _masks(objective: str, rng, b: int, h: int, max_mask: float):
+  """(tokens hidden from the encoder, tokens the loss reconstructs), each [B, H, 10].
+  "masked": TaMeSo-bot's random masking, the hidden tokens reconstructed; "autoencoder"
+  (seed 001's "w/o masking"): nothing hidden, every token reconstructed."""
+  if objective == "autoencoder":
+    hidden = jnp.zeros((b, h, mte.TOKENS_PER_STEP), bool)
+    return hidden, ~hidden
+  mask, _ = mte.random_mask(rng, b, h, max_mask)
+  return mask, mask
 
 
 @struct.dataclass
@@ -43,7 +55,8 @@ def _split(files: list[str], fraction: float, seed: int) -> tuple[list[str], lis
   return [files[i] for i in sorted(order[:n_train])], [files[i] for i in sorted(order[n_train:])]
 
 
-def make_train_step(model: mte.MaskedTrajectoryEncoder, tx, seed: int, max_mask: float):
+def make_train_step(model: mte.MaskedTrajectoryEncoder, tx, seed: int, max_mask: float,
+                    objective: str = "masked"):
   base = jax.random.PRNGKey(seed)
 
   @jax.jit
@@ -51,11 +64,11 @@ def make_train_step(model: mte.MaskedTrajectoryEncoder, tx, seed: int, max_mask:
     rng = jax.random.fold_in(base, state.step)
     k_mask, k_drop = jax.random.split(rng)
     b, h = batch.action.shape[:2]
-    mask, _ = mte.random_mask(k_mask, b, h, max_mask)
+    hidden, target = _masks(objective, k_mask, b, h, max_mask)
 
     def loss_fn(params):
-      _, recon = model.apply(params, batch, mask, deterministic=False, rngs={"dropout": k_drop})
-      return mte.reconstruction_loss(batch, mask, recon)
+      _, recon = model.apply(params, batch, hidden, deterministic=False, rngs={"dropout": k_drop})
+      return mte.reconstruction_loss(batch, target, recon)
 
     loss, grads = jax.value_and_grad(loss_fn)(state.params)
     updates, opt_state = tx.update(grads, state.opt_state, state.params)
@@ -65,13 +78,15 @@ def make_train_step(model: mte.MaskedTrajectoryEncoder, tx, seed: int, max_mask:
   return train_step
 
 
-def make_eval_step(model: mte.MaskedTrajectoryEncoder, seed: int, max_mask: float):
+def make_eval_step(model: mte.MaskedTrajectoryEncoder, seed: int, max_mask: float,
+                   objective: str = "masked"):
   @jax.jit
   def eval_step(params, batch: mte.TrajectoryWindow, index: jax.Array):
     b, h = batch.action.shape[:2]
-    mask, _ = mte.random_mask(jax.random.fold_in(jax.random.PRNGKey(seed + 1), index), b, h, max_mask)
-    _, recon = model.apply(params, batch, mask, deterministic=True)
-    return mte.reconstruction_loss(batch, mask, recon)
+    rng = jax.random.fold_in(jax.random.PRNGKey(seed + 1), index)
+    hidden, target = _masks(objective, rng, b, h, max_mask)
+    _, recon = model.apply(params, batch, hidden, deterministic=True)
+    return mte.reconstruction_loss(batch, target, recon)
   return eval_step
 
 
@@ -114,8 +129,11 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
   mesh = data_parallel.data_mesh()
   data_parallel.check_batch(batch_size, mesh)
   state = data_parallel.replicate(state, mesh)
-  train_step = make_train_step(model, tx, config.seed, config.model.max_mask_ratio)
-  eval_step = make_eval_step(model, config.seed, config.model.max_mask_ratio)
+  objective = config.get("objective", "masked")
+  if objective not in OBJECTIVES:
+    raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+  train_step = make_train_step(model, tx, config.seed, config.model.max_mask_ratio, objective)
+  eval_step = make_eval_step(model, config.seed, config.model.max_mask_ratio, objective)
 
   def validate(params) -> float:
     n_val = len(val["episode"])
