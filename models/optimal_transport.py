@@ -9,12 +9,12 @@ V demonstration steps, F features.
 import jax
 import jax.numpy as jnp
 
+from mjx_tactile.sdf import safe_norm
+
 
 def pairwise_cost(x: jax.Array, y: jax.Array) -> jax.Array:
   """[W, V] Euclidean distances between rows of x [W, F] and y [V, F] (safe at 0)."""
-  sq = jnp.sum((x[:, None] - y[None]) ** 2, axis=-1)
-  safe = jnp.where(sq > 0, sq, 1.0)
-  return jnp.where(sq > 0, jnp.sqrt(safe), 0.0)
+  return safe_norm(x[:, None] - y[None])
 
 
 def sinkhorn(cost: jax.Array, a: jax.Array, b: jax.Array, epsilon: float,

@@ -250,3 +250,12 @@ def test_non_finite_params_are_never_checkpointed_and_the_last_good_one_stays(tm
   restored, step = checkpoints.latest(good)
   assert step == 10
   np.testing.assert_array_equal(restored["w"], good["w"])
+
+
+def test_a_workdir_of_another_config_is_refused_naming_the_key(tmp_path):
+  cfg = residual_config.get_config()
+  residual._check_config(cfg, str(tmp_path))
+  residual._check_config(cfg, str(tmp_path))                # the same config: fine
+  cfg.ppo.num_envs = 64
+  with pytest.raises(ValueError, match=r"ppo\.num_envs: workdir 32, config 64"):
+    residual._check_config(cfg, str(tmp_path))

@@ -173,14 +173,6 @@ def _check_mimictouch_data(config, names, files, arrays):
   return need
 
 
-def _finite(metrics: dict | None) -> dict | None:
-  """Training metrics with non-finite values as None: a resumed, finished run trains no
-  step, so its last train loss is NaN (and NaN is not JSON)."""
-  if metrics is None:
-    return None
-  return {k: v if not isinstance(v, float) or np.isfinite(v) else None for k, v in metrics.items()}
-
-
 @contextlib.contextmanager
 def _stage(timings: dict, name: str, what: str):
   print(f"[eval_retrieval] {name}: {what}", flush=True)
@@ -263,7 +255,7 @@ def evaluate_tameso(config, names: list[str], timings: dict) -> dict:
       out["variants"][name] = {
           "window": h, "weights": [cfg.model.w_ft, cfg.model.w_arm, cfg.model.w_grip],
           "kind": variant.kind, "feature_dim": int(keys.shape[1]), "query_steps": int(len(q_index)),
-          "database_steps": int(len(db_index)), "training": _finite(training),
+          "database_steps": int(len(db_index)), "training": training,
           "position_mm": {k: float(v) for k, v in retrieval_eval.error_summary(position).items()},
           "rotation_deg": {k: float(v) for k, v in retrieval_eval.error_summary(rotation).items()}}
       out["errors"][name] = (np.asarray(position), np.asarray(rotation))
@@ -360,7 +352,7 @@ def evaluate_mimictouch(config, names: list[str], timings: dict) -> dict:
                 f"train BYOL{'-A' if modality == 'audio' else ''} on the {len(db_ids)} database "
                 f"episodes into {cfg.workdir}, then embed"):
       training, state = byol_job.train_and_evaluate(cfg, progress=config.progress)
-      out["training"][modality] = _finite(training)
+      out["training"][modality] = training
       model = byol.from_config(cfg.model)
       raw_db = np.concatenate([a[key] for a in db])
       raw_test, _ = _pad_sequences([a[key] for a in test])

@@ -23,7 +23,7 @@ from mjx_tactile.datasets import episodes as episode_files
 from models import masked_trajectory_encoder as mte
 from models import trajectory_windows
 from train import data_parallel
-from train.run_directory import RunDirectory
+from train.run_directory import RunDirectory, finite_or_none
 
 FIXED_KEYS = ("model", "batch_size", "learning_rate", "seed", "pad", "train_fraction", "objective")
 OBJECTIVES = ("masked", "autoencoder")
@@ -162,17 +162,12 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
       run.save(done, state)
     bar.update(1)
   bar.close()
-  metrics = {"step": int(state.step), "train_loss": _finite_or_none(loss), "val_loss": validate(state.params),
+  metrics = {"step": int(state.step), "train_loss": finite_or_none(loss), "val_loss": validate(state.params),
              "seconds": time.perf_counter() - t0}
   run.write_json("final_metrics.json", metrics)
   run.close()
   print(f"[masked_encoder] done: {metrics}")
   return metrics, state
-
-
-def _finite_or_none(x) -> float | None:
-  """JSON has no NaN: a resumed, already finished run has no last loss."""
-  return float(x) if np.isfinite(float(x)) else None
 
 
 def main(argv):

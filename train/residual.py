@@ -45,6 +45,7 @@ from models import masked_trajectory_encoder as mte
 from models import retrieval_prior
 from train import brax_compat
 from train import residual_report
+from train import run_directory
 
 FIXED_KEYS = ("seed", "env", "task", "prior", "ppo", "demos.embodiment")
 
@@ -541,21 +542,14 @@ def run(cfg: config_dict.ConfigDict, resume: bool = False, progress: bool = True
 def _check_config(cfg, workdir: str) -> None:
   """Refuse to continue a workdir made with another config (names the mismatch)."""
   path = os.path.join(workdir, "config.json")
-  new = json.loads(json.dumps(cfg.to_dict(), default=list))
   if os.path.exists(path):
     with open(path) as f:
-      saved = json.load(f)
-    flat = lambda d, pre="": ({f"{pre}{k}": v for k, v in d.items() if not isinstance(v, dict)}
-                              | {kk: vv for k, v in d.items() if isinstance(v, dict)
-                                 for kk, vv in flat(v, f"{pre}{k}.").items()})
-    a, b = flat(saved), flat(new)
-    diffs = [f"{k}: workdir {a.get(k)!r}, config {b.get(k)!r}" for k in sorted(set(a) | set(b))
-             if any(k == p or k.startswith(p + ".") for p in FIXED_KEYS) and a.get(k) != b.get(k)]
+      diffs = run_directory.config_mismatches(json.load(f), cfg, FIXED_KEYS, "workdir")
     if diffs:
       raise ValueError(f"{workdir} was made with another config: " + "; ".join(diffs))
   tmp = path + ".tmp"
   with open(tmp, "w") as f:
-    json.dump(new, f, indent=2)
+    json.dump(cfg.to_dict(), f, indent=2, default=list)
   os.replace(tmp, path)
 
 

@@ -20,6 +20,21 @@ def _flatten(d: dict, prefix: str = "") -> dict:
   return out
 
 
+def config_mismatches(saved: dict, config: config_dict.ConfigDict, fixed: tuple[str, ...],
+                      saved_label: str = "checkpoint") -> list[str]:
+  """'key: <saved_label> A, config B' for each dotted key under a `fixed` prefix whose
+  value in `saved` (a config.json) differs from `config`'s."""
+  old = _flatten(saved)
+  new = _flatten(json.loads(json.dumps(config.to_dict(), default=list)))
+  return [f"{k}: {saved_label} {old.get(k)!r}, config {new.get(k)!r}" for k in sorted(set(old) | set(new))
+          if any(k == p or k.startswith(p + ".") for p in fixed) and old.get(k) != new.get(k)]
+
+
+def finite_or_none(x) -> float | None:
+  """JSON has no NaN: a resumed, already finished run has no last loss."""
+  return float(x) if math.isfinite(float(x)) else None
+
+
 class RunDirectory:
   """`workdir` of one run. `fixed` names the config keys (dotted prefixes) that must match
   a checkpoint's for it to be resumed, e.g. ("model", "batch_size")."""
@@ -51,10 +66,7 @@ class RunDirectory:
     if not os.path.exists(path):
       return
     with open(path) as f:
-      saved = _flatten(json.load(f))
-    new = _flatten(json.loads(json.dumps(config.to_dict(), default=list)))
-    diffs = [f"{k}: checkpoint {saved.get(k)!r}, config {v!r}" for k, v in sorted(new.items())
-             if any(k == p or k.startswith(p + ".") for p in fixed) and saved.get(k) != v]
+      diffs = config_mismatches(json.load(f), config, fixed)
     if diffs:
       raise ValueError(f"{self.workdir} holds a checkpoint of another config: " + "; ".join(diffs))
 

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State, Wrapper
 from ml_collections import config_dict
 
+from mjx_tactile.sdf import safe_norm
 from models import optimal_transport
 
 REWARD_SCHEMES = ("task", "expert", "hybrid")
@@ -68,11 +69,6 @@ def validate(cfg: config_dict.ConfigDict) -> None:
 def pad_shear(tactile: jax.Array) -> jax.Array:
   """[P, 2] total tangential force of each pad from taxel forces [P, N, 3]."""
   return jnp.sum(tactile[..., 1:], axis=-2)
-
-
-def safe_norm(x: jax.Array, axis=-1) -> jax.Array:
-  sq = jnp.sum(x * x, axis=axis)
-  return jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)
 
 
 def contact_load(obs: dict, info: dict) -> jax.Array:
