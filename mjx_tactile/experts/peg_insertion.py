@@ -33,6 +33,8 @@ def default_config() -> config_dict.ConfigDict:
       hole_noise_max=0.004,      # m, clip of that error
       approach_tolerance=0.0008,  # m, xy error below which the descent starts
       descend_speed=0.03,        # m/s towards the surface
+      fast_descent=0.006,        # m below home at descend_speed; then contact_speed (the
+      contact_speed=0.01,        # m/s  surface is ~10 mm below, known roughly, as to a person)
       contact_force=1.0,         # N, F/T deviation that means contact
       contact_tactile=0.3,       # N, taxel normal-force change that means contact
       press_depth=0.0015,        # m, hand target below the contact height while searching
@@ -92,9 +94,12 @@ def act(obs, expert: ExpertState, cfg: config_dict.ConfigDict, home: jax.Array,
   over_hole = jnp.max(jnp.abs(expert.hole_estimate - ee[:2])) < cfg.approach_tolerance
   approach_target = jnp.concatenate([expert.target[:2] + xy_step, home[2:3]])
 
-  # CONTACT: straight down until touch.
+  # CONTACT: straight down until touch, slowing where the surface is expected (a 3 mm
+  # step into a stiff surface is a 10 N impact).
   contact = _in_contact(obs, expert, cfg)
-  contact_target = jnp.concatenate([expert.target[:2], expert.target[2:3] - descend])
+  near_surface = expert.target[2] < home[2] - cfg.fast_descent
+  down = jnp.where(near_surface, cfg.contact_speed * dt, descend)
+  contact_target = jnp.concatenate([expert.target[:2], expert.target[2:3] - down])
 
   # ALIGN: an Archimedean spiral about the belief, pressed press_depth below contact.
   angle = expert.spiral_angle
