@@ -118,3 +118,25 @@ def test_replaying_robot_demos_on_the_robot_loses_little(robot_dataset):
   recorded = [ep.read_episode(p) for p in ep.episode_files(out)]
   success = replay.replay_success(recorded, demonstrator_name="robot")
   assert success.mean() >= summary["success_rate"] - 0.25
+
+
+def test_expert_slows_down_where_the_surface_is_expected():
+  import jax.numpy as jnp
+
+  from mjx_tactile.experts import peg_insertion as expert
+  cfg = expert.default_config()
+  dt, home = 0.1, jnp.array([0.0, 0.0, 0.3])
+  obs = {"ft": jnp.zeros(6), "tactile": jnp.zeros((2, 9, 3)),
+         "ee_pose": jnp.concatenate([home, jnp.array([1.0, 0, 0, 0])])}
+
+  def next_z(depth_below_home):
+    target = home - jnp.array([0.0, 0.0, depth_below_home])
+    state = expert.ExpertState(
+        phase=jnp.array(expert.Phase.CONTACT, jnp.int32), hole_estimate=jnp.zeros(2),
+        contact_z=home[2], spiral_angle=jnp.zeros(()), ft_rest=jnp.zeros(6),
+        tactile_rest=jnp.zeros((2, 9)), target=target)
+    return float(expert.act(obs, state, cfg, home, dt)[1].target[2])
+
+  # 3 mm a step (3 cm/s) above the slow zone, 1 mm a step (1 cm/s) inside it
+  np.testing.assert_allclose(next_z(0.003), 0.3 - 0.003 - 0.003, atol=1e-7)
+  np.testing.assert_allclose(next_z(0.007), 0.3 - 0.007 - 0.001, atol=1e-7)

@@ -157,7 +157,7 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int):
     expert = init(state, rng_expert, cfg)
     home = state.obs["ee_pose"][:3]
 
-    hold_steps = int(round(cfg.hold_time / env.config.ctrl_dt))
+    hold_steps = round(cfg.hold_time / env.config.ctrl_dt)
 
     def body(carry, _):
       state, expert, finished, succeeded, since_success = carry
