@@ -130,9 +130,10 @@ def test_gradient_through_forward_and_proxy_is_finite(pad_model):
   taxel = d.geom_xpos[1] + d.geom_xmat[1].reshape(3, 3) @ m.mesh_vert[10]
   a = 7
   centre[a:a + 3] = taxel
+  loss = lambda q: jnp.sum(sensors.read(fwd(q, jnp.asarray(qvel[0]))).depth)
+  grad_fn = jax.jit(jax.grad(loss))   # one compile for both points
   for q in (qpos, centre):
-    loss = lambda q: jnp.sum(sensors.read(fwd(q, jnp.asarray(qvel[0]))).depth)
-    grad = jax.grad(loss)(jnp.asarray(q))
+    grad = grad_fn(jnp.asarray(q))
     assert np.all(np.isfinite(np.asarray(grad)))
     assert np.abs(np.asarray(grad)).max() > 0
 
