@@ -95,6 +95,9 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
   """Train (or resume) in `workdir`; returns (final metrics, TrainState)."""
   workdir = os.path.abspath(workdir or config.workdir)
   t0 = time.perf_counter()
+  objective = config.get("objective", "masked")
+  if objective not in OBJECTIVES:   # before anything is loaded or written to the workdir
+    raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
   if not os.path.isdir(config.data_dir):
     raise FileNotFoundError(
         f"no dataset at {config.data_dir}; create one with: python -m mjx_tactile.demos "
@@ -129,9 +132,6 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
   mesh = data_parallel.data_mesh()
   data_parallel.check_batch(batch_size, mesh)
   state = data_parallel.replicate(state, mesh)
-  objective = config.get("objective", "masked")
-  if objective not in OBJECTIVES:
-    raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
   train_step = make_train_step(model, tx, config.seed, config.model.max_mask_ratio, objective)
   eval_step = make_eval_step(model, config.seed, config.model.max_mask_ratio, objective)
 
