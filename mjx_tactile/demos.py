@@ -45,8 +45,9 @@ def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int,
   """Record `episodes` expert demonstrations into `out`; returns the summary. With
   `replay`, also replays them open loop on the robot embodiment (the embodiment gap)."""
   body = embodiments.get(body_name)
-  env = envs.make(env_name, **{**body.env_overrides, **overrides})
   cfg = envs.apply_overrides(expert.default_config(), expert_overrides)
+  expert.validate(cfg)   # before the env is built: a bad value fails in a second
+  env = envs.make(env_name, **{**body.env_overrides, **overrides})
   steps = env.config.episode_length
   run = expert.make_run(env, cfg, steps)
   os.makedirs(out, exist_ok=True)

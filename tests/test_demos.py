@@ -140,3 +140,28 @@ def test_expert_slows_down_where_the_surface_is_expected():
   # 3 mm a step (3 cm/s) above the slow zone, 1 mm a step (1 cm/s) inside it
   np.testing.assert_allclose(next_z(0.003), 0.3 - 0.003 - 0.003, atol=1e-7)
   np.testing.assert_allclose(next_z(0.007), 0.3 - 0.007 - 0.001, atol=1e-7)
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("contact_speed", 0.0, "expert.contact_speed must be > 0"),
+    ("descend_speed", -0.01, "expert.descend_speed must be > 0"),
+    ("hold_time", -1.0, "expert.hold_time must be >= 0"),
+    ("spiral_pitch", 0.003, "expert.spiral_pitch must be <= 0.002"),
+    ("spiral_max_radius", 0.0005, "spiral_max_radius .* must be >= spiral_pitch"),
+])
+def test_expert_config_rejects_values_that_would_stall_it(field, value, message):
+  from mjx_tactile.experts import peg_insertion as expert
+  expert.validate(expert.default_config())
+  cfg = expert.default_config()
+  cfg[field] = value
+  with pytest.raises(ValueError, match=message):
+    expert.validate(cfg)
+
+
+def test_demos_cli_names_a_bad_expert_field_before_building_the_env(tmp_path, monkeypatch):
+  from mjx_tactile import envs
+  monkeypatch.setattr(envs, "make", lambda *a, **k: pytest.fail("env built before the check"))
+  with pytest.raises(ValueError, match="expert.contact_speed"):
+    demos.generate("PegInsertion", 2, "robot", str(tmp_path / "d"), 2, 0, {},
+                   {"contact_speed": 0.0}, progress=False)
+  assert not (tmp_path / "d").exists()

@@ -47,6 +47,35 @@ def default_config() -> config_dict.ConfigDict:
   )
 
 
+_POSITIVE = ("descend_speed", "contact_speed", "contact_force", "contact_tactile",
+             "spiral_pitch", "spiral_speed", "spiral_max_radius", "insert_speed",
+             "approach_tolerance")
+_NON_NEGATIVE = ("hole_noise", "hole_noise_max", "fast_descent", "press_depth", "drop_depth",
+                 "hold_time")
+
+
+def validate(cfg: config_dict.ConfigDict) -> None:
+  """Raise ValueError naming the field for any expert setting that would stall or misfire
+  it (a zero speed stalls the descent silently; a spiral pitch above 2 mm steps over a
+  1 mm clearance)."""
+  unknown = set(cfg.keys()) - set(default_config().keys())
+  if unknown:
+    raise ValueError(f"unknown expert field(s) {sorted(unknown)}; "
+                     f"known: {sorted(default_config().keys())}")
+  for name in _POSITIVE:
+    if not cfg[name] > 0:
+      raise ValueError(f"expert.{name} must be > 0, got {cfg[name]}")
+  for name in _NON_NEGATIVE:
+    if not cfg[name] >= 0:
+      raise ValueError(f"expert.{name} must be >= 0, got {cfg[name]}")
+  if cfg.spiral_pitch > 0.002:
+    raise ValueError(f"expert.spiral_pitch must be <= 0.002 m (the widest clearance), "
+                     f"got {cfg.spiral_pitch}")
+  if cfg.spiral_max_radius < cfg.spiral_pitch:
+    raise ValueError(f"expert.spiral_max_radius ({cfg.spiral_max_radius} m) must be >= "
+                     f"spiral_pitch ({cfg.spiral_pitch} m), or the spiral never turns")
+
+
 @struct.dataclass
 class ExpertState:
   phase: jax.Array          # [] int32 Phase
@@ -149,6 +178,7 @@ def episode_keys(seed: int, first: int, count: int) -> jax.Array:
 def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int):
   """A jitted `keys [B] -> Demonstrations` running the expert in B envs for `steps` steps.
   An episode is frozen `hold_time` after it succeeds, or at a blow-up; `valid` marks its steps."""
+  validate(cfg)
   scale = jnp.array([env.config.action_scale.position] * 3)
 
   def one(rng):
