@@ -18,6 +18,19 @@ from models import retrieval_prior
 from train import residual
 
 
+def test_a_stop_charges_the_expert_reward_for_every_step_it_cuts_off():
+  step = jnp.array([-0.5, -0.5, -2.0, 0.0])
+  stopped = jnp.array([False, True, True, True])
+  left = jnp.array([70, 70, 3, 9])
+  charged = residual_task.charge_stopped_steps(step, stopped, left)
+  np.testing.assert_allclose(charged, [-0.5, -0.5 * 71, -2.0 * 4, 0.0])
+  # so stopping at once is never better than standing still for the episode's 80 steps
+  stand_still = 80 * -0.5
+  assert float(residual_task.charge_stopped_steps(jnp.array(-0.5), jnp.array(True),
+                                                  jnp.array(79))) == stand_still
+  assert residual_task.default_config().reward.charge_stopped_steps
+
+
 def test_contact_load_is_the_largest_tared_wrist_or_pad_shear_force():
   tactile = jnp.zeros((2, 9, 3)).at[0, :, 1].set(0.5).at[1, 0, 2].set(-2.0)   # pad shears
   obs = {"ft": jnp.array([3.0, 4.0, 1.0, 0, 0, 0]), "tactile": tactile}

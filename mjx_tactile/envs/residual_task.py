@@ -46,6 +46,10 @@ def default_config() -> config_dict.ConfigDict:
           ot_demos=3,              # nearest demonstrations (by hole offset) compared
           ot_epsilon=0.05,
           ot_iterations=30,
+          # a safety stop or blow-up also charges the expert term for every step it cuts
+          # off, as if the stopped robot stood there: OT rewards are <= 0 and grow as the
+          # demonstrations move on, so without this, stopping early is what PPO learns
+          charge_stopped_steps=True,
       ),
       force_limit=10.0,            # N, on each pad's shear load and at the wrist
       terminate_on_force=True,
@@ -64,6 +68,14 @@ def validate(cfg: config_dict.ConfigDict) -> None:
                      f"= {cfg.reward.ot_window})")
   if cfg.force_limit <= 0:
     raise ValueError(f"force_limit must be > 0 N, got {cfg.force_limit}")
+
+
+def charge_stopped_steps(step_reward: jax.Array, stopped: jax.Array,
+                         steps_left: jax.Array) -> jax.Array:
+  """[] a step's expert-aligned reward, counted 1 + `steps_left` times if the episode
+  stopped early (`stopped`) at this step: the robot stays where it stopped, so it would
+  have earned this step's reward for each step it cuts off."""
+  return step_reward * (1.0 + jnp.where(stopped, steps_left, 0).astype(step_reward.dtype))
 
 
 def pad_shear(tactile: jax.Array) -> jax.Array:
@@ -234,6 +246,10 @@ class ResidualInsertion(Wrapper):
             - r.force * jnp.maximum(force - cfg.force_limit / 2, 0.0) / cfg.force_limit
             + r.safety * unsafe + r.blowup * blowup)
     expert = self._expert_reward(nxt) if r.scheme != "task" else jnp.zeros(())
+    if r.charge_stopped_steps:
+      stopped = (unsafe & cfg.terminate_on_force) | blowup
+      expert = charge_stopped_steps(expert, stopped,
+                                    self._episode_length - nxt.info["step_count"])
     reward = {"task": task, "expert": r.expert * expert,
               "hybrid": task + r.expert * expert}[r.scheme]
     reward = jnp.where(jnp.isfinite(reward), reward, r.blowup)
