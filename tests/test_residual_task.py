@@ -18,16 +18,18 @@ from models import retrieval_prior
 from train import residual
 
 
-def test_a_stop_charges_the_expert_reward_for_every_step_it_cuts_off():
-  step = jnp.array([-0.5, -0.5, -2.0, 0.0])
-  stopped = jnp.array([False, True, True, True])
-  left = jnp.array([70, 70, 3, 9])
-  charged = residual_task.charge_stopped_steps(step, stopped, left)
-  np.testing.assert_allclose(charged, [-0.5, -0.5 * 71, -2.0 * 4, 0.0])
-  # so stopping at once is never better than standing still for the episode's 80 steps
-  stand_still = 80 * -0.5
-  assert float(residual_task.charge_stopped_steps(jnp.array(-0.5), jnp.array(True),
-                                                  jnp.array(79))) == stand_still
+def test_a_stop_forfeits_the_standing_still_ot_reward_for_every_step_it_cuts_off():
+  from models import optimal_transport
+  end = jnp.array([0.0, 0.0, -1.5, 0.2, 0.2])      # a finished demonstration: peg home
+  here = jnp.array([0.3, -0.4, 1.0, 0.0, 0.0])     # where the robot stopped
+  # standing still against a finished demonstration: every window step costs |here - end|
+  standing = optimal_transport.ot_step_reward(jnp.tile(here, (8, 1)), jnp.ones(8, bool),
+                                              jnp.tile(end, (8, 1)), 0.05, 30)
+  distance = np.sqrt(0.3 ** 2 + 0.4 ** 2 + 2.5 ** 2 + 2 * 0.2 ** 2)
+  np.testing.assert_allclose(float(standing), -distance, rtol=1e-5)
+  charged = residual_task.stop_charge(jnp.array([-distance, -distance, -1.0]),
+                                      jnp.array([True, False, True]), jnp.array([70, 70, 3]))
+  np.testing.assert_allclose(charged, [-70 * distance, 0.0, -3.0], rtol=1e-6)
   assert residual_task.default_config().reward.charge_stopped_steps
 
 

@@ -47,8 +47,8 @@ def default_config() -> config_dict.ConfigDict:
           ot_epsilon=0.05,
           ot_iterations=30,
           # a safety stop or blow-up also charges the expert term for every step it cuts
-          # off, as if the stopped robot stood there: OT rewards are <= 0 and grow as the
-          # demonstrations move on, so without this, stopping early is what PPO learns
+          # off, as if the stopped robot stood there while the demonstrations finish: OT
+          # rewards are <= 0, so without this, stopping early is what PPO learns
           charge_stopped_steps=True,
       ),
       force_limit=10.0,            # N, on each pad's shear load and at the wrist
@@ -70,12 +70,11 @@ def validate(cfg: config_dict.ConfigDict) -> None:
     raise ValueError(f"force_limit must be > 0 N, got {cfg.force_limit}")
 
 
-def charge_stopped_steps(step_reward: jax.Array, stopped: jax.Array,
-                         steps_left: jax.Array) -> jax.Array:
-  """[] a step's expert-aligned reward, counted 1 + `steps_left` times if the episode
-  stopped early (`stopped`) at this step: the robot stays where it stopped, so it would
-  have earned this step's reward for each step it cuts off."""
-  return step_reward * (1.0 + jnp.where(stopped, steps_left, 0).astype(step_reward.dtype))
+def stop_charge(end_reward: jax.Array, stopped: jax.Array, steps_left: jax.Array) -> jax.Array:
+  """[] what an episode that stopped early (`stopped`) forfeits in expert-aligned reward:
+  `end_reward`, the OT reward of standing still where it stopped once the demonstrations
+  have finished, for each of the `steps_left` steps it cuts off."""
+  return jnp.where(stopped, steps_left * end_reward, 0.0)
 
 
 def pad_shear(tactile: jax.Array) -> jax.Array:
@@ -214,6 +213,16 @@ class ResidualInsertion(Wrapper):
                                               r.ot_epsilon, r.ot_iterations)
     return jnp.max(jax.vmap(one)(state.info["demo_index"]))
 
+  def _end_reward(self, state: State) -> jax.Array:
+    """[] the OT reward of a robot standing still at this state against a demonstration
+    that has finished: a window of one repeated point against another, so the transport
+    cost is their distance (the nearest of the episode's demonstrations counts)."""
+    hand_rel = state.obs["ee_pose"][:3] - state.info["hole_pos"]
+    feats = ot_features(hand_rel, state.obs["tactile"],
+                        jnp.sum(state.info["tactile_rest"][..., 0], -1))
+    ends = self._demo_features[state.info["demo_index"], -1]
+    return -jnp.min(safe_norm(ends - feats[None]))
+
   def reset(self, rng: jax.Array) -> State:
     return self._finish_reset(self.env.reset(rng))
 
@@ -246,9 +255,9 @@ class ResidualInsertion(Wrapper):
             - r.force * jnp.maximum(force - cfg.force_limit / 2, 0.0) / cfg.force_limit
             + r.safety * unsafe + r.blowup * blowup)
     expert = self._expert_reward(nxt) if r.scheme != "task" else jnp.zeros(())
-    if r.charge_stopped_steps:
+    if r.scheme != "task" and r.charge_stopped_steps:
       stopped = (unsafe & cfg.terminate_on_force) | blowup
-      expert = charge_stopped_steps(expert, stopped,
+      expert = expert + stop_charge(self._end_reward(nxt), stopped,
                                     self._episode_length - nxt.info["step_count"])
     reward = {"task": task, "expert": r.expert * expert,
               "hybrid": task + r.expert * expert}[r.scheme]
