@@ -1,7 +1,7 @@
 """`python -m train.residual --config=configs/residual.py` (MimicTouch appendix E in sim).
 
 The defaults are the small CPU run of the README (under 15 minutes on 2 cores):
-16 demonstrations, the prior against one hybrid residual trained for 10,240 env steps,
+16 demonstrations, the prior against one hybrid residual trained for 20,480 env steps,
 32 evaluation episodes per condition, one seen (20 mm) and one unseen (15 mm, 3 deg hole
 tilt) condition. Training uses the 20 mm peg. `get_config("gpu")` is the one-GPU run the targets are
 stated for: 300 demonstrations, every variant, 1000 evaluation episodes per condition,
@@ -67,7 +67,7 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
           encoder_config=_encoder_config(gpu),
       ),
       ppo=config_dict.create(
-          num_timesteps=3_000_000 if gpu else 10_240,
+          num_timesteps=3_000_000 if gpu else 20_480,
           num_envs=1024 if gpu else 32,
           batch_size=256 if gpu else 32,
           num_minibatches=8 if gpu else 4,   # env steps per update: batch x unroll x minibatches

@@ -41,7 +41,8 @@ def default_config() -> config_dict.ConfigDict:
           jerk=0.05,               # x |a_t - 2 a_{t-1} + a_{t-2}|^2 of executed actions
           safety=-10.0,            # once, when the force limit is crossed
           blowup=-10.0,
-          expert=1.0,              # x the OT step reward
+          expert=0.2,              # x the OT step reward: the prior's OT return is then ~-9 an
+                                   # episode (median), ROT's scale; at 1.0 it outweighed the task
           ot_window=8,             # agent steps aligned to the demonstration
           ot_demos=3,              # nearest demonstrations (by hole offset) compared
           ot_epsilon=0.05,
