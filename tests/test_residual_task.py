@@ -274,3 +274,22 @@ def test_a_workdir_of_another_config_is_refused_naming_the_key(tmp_path):
   cfg.ppo.num_envs = 64
   with pytest.raises(ValueError, match=r"ppo\.num_envs: workdir 32, config 64"):
     residual._check_config(cfg, str(tmp_path))
+
+
+def test_report_verdicts_compare_success_and_safety_stops_by_wilson_intervals():
+  from train import residual_report
+
+  def row(variant, successes, stops, n=32):
+    return {"variant": variant, "split": "seen", "condition": "peg 20 mm", "episodes": n,
+            "success_rate": successes / n, "ci95": list(residual.wilson_interval(successes, n)),
+            "safety_stops": stops}
+
+  # 4/32 vs 11/32 successes: Wilson [0.050, 0.281] and [0.200, 0.517] overlap;
+  # 16/32 vs 0/32 stops: [0.336, 0.664] and [0, 0.107] do not
+  prior, residual_row = row("prior", 4, 16), row("residual_hybrid", 11, 0)
+  success, stops = residual_report.ordering_sentences([prior, residual_row])
+  assert "34.4% vs 12.5%" in success and "intervals overlap" in success and "higher" in success
+  assert "0 of 32 episodes vs 16 of 32" in stops
+  assert "fewer than the prior alone (95% intervals do not overlap)" in stops
+  same = residual_report.ordering_sentences([prior, row("residual_task", 4, 16)])
+  assert all("equal to the prior alone" in s for s in same)

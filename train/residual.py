@@ -46,6 +46,7 @@ from models import retrieval_prior
 from train import brax_compat
 from train import residual_report
 from train import run_directory
+from train.residual_report import wilson_interval
 
 FIXED_KEYS = ("seed", "env", "task", "prior", "ppo", "demos.embodiment")
 
@@ -410,16 +411,6 @@ def make_evaluator(env, net, episode_length: int, ctrl_dt: float, record: int = 
 def strong_types(tree):
   """`tree` without weak types, so that fresh and restored params hit one compilation."""
   return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)) if hasattr(x, "dtype") else x, tree)
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-  """95% Wilson score interval of a success rate."""
-  if n == 0:
-    return float("nan"), float("nan")
-  p = successes / n
-  centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-  half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-  return centre - half, centre + half
 
 
 def summarise(out: dict) -> dict:

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import math
 import os
 
 import numpy as np
@@ -9,6 +10,16 @@ import numpy as np
 # TaMeSo-bot on the real robot: seen 15 / 20 mm = 75% / 80% (Table 1); unseen 25 mm,
 # 10 mm, tilt, misalignment = 80 / 50 / 50 / 50%, mean 57.5% (Table 3)
 SEED_001_REAL = {"seen": 0.775, "unseen": 0.575}
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+  """95% Wilson score interval of a rate of `successes` in `n`."""
+  if n == 0:
+    return float("nan"), float("nan")
+  p = successes / n
+  centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+  half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+  return centre - half, centre + half
 
 
 def _atomic_write(path: str, text: str) -> None:
@@ -109,8 +120,22 @@ def _fmt_rate(r: dict) -> str:
   return f"{100 * r['success_rate']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]"
 
 
+def _verdict(rate: float, ci, prior_rate: float, prior_ci, more: str, less: str) -> str:
+  lo, hi = ci
+  prior_lo, prior_hi = prior_ci
+  if lo > prior_hi:
+    return f"{more} than the prior alone (95% intervals do not overlap)"
+  if hi < prior_lo:
+    return f"{less} than the prior alone (95% intervals do not overlap)"
+  if rate == prior_rate:
+    return "equal to the prior alone"
+  return (f"{more if rate > prior_rate else less} than the prior alone, but the 95% "
+          "intervals overlap: no measurable difference")
+
+
 def ordering_sentences(results: list) -> list[str]:
-  """Plain statements of what the numbers show, computed from them."""
+  """Plain statements of what the numbers show, computed from them: success, then safety
+  stops, of each residual against the prior under the same condition."""
   out = []
   by = {(r["variant"], r["split"], r["condition"]): r for r in results}
   for (variant, split, condition), r in by.items():
@@ -119,20 +144,16 @@ def ordering_sentences(results: list) -> list[str]:
     prior = by.get(("prior", split, condition))
     if prior is None:
       continue
-    lo, hi = r["ci95"]
-    prior_lo, prior_hi = prior["ci95"]
-    diff = r["success_rate"] - prior["success_rate"]
-    if lo > prior_hi:
-      verdict = "better than the prior alone (95% intervals do not overlap)"
-    elif hi < prior_lo:
-      verdict = "worse than the prior alone (95% intervals do not overlap)"
-    elif diff == 0:
-      verdict = "equal to the prior alone"
-    else:
-      verdict = (f"{'higher' if diff > 0 else 'lower'} than the prior alone, but the 95% "
-                 "intervals overlap: no measurable difference")
+    verdict = _verdict(r["success_rate"], r["ci95"], prior["success_rate"], prior["ci95"],
+                       "higher", "lower")
     out.append(f"{variant} on {split} ({condition}): {100 * r['success_rate']:.1f}% vs "
                f"{100 * prior['success_rate']:.1f}% for the prior: {verdict}.")
+    n, prior_n = r["episodes"], prior["episodes"]
+    stops, prior_stops = r["safety_stops"], prior["safety_stops"]
+    verdict = _verdict(stops / n, wilson_interval(stops, n), prior_stops / prior_n,
+                       wilson_interval(prior_stops, prior_n), "more", "fewer")
+    out.append(f"{variant} on {split} ({condition}): safety stops in {stops} of {n} "
+               f"episodes vs {prior_stops} of {prior_n} for the prior: {verdict}.")
   return out
 
 
