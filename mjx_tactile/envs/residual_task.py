@@ -197,7 +197,12 @@ class ResidualInsertion(Wrapper):
     d = jnp.sum((self._demo_hole - hole_pos[:2]) ** 2, axis=-1)
     return jnp.argsort(d)[:self._ot_demos]
 
-  def _expert_reward(self, state: State) -> jax.Array:
+  def _expert_reward(self, state: State, stopped: jax.Array) -> jax.Array:
+    """[] the OT reward of the newest step, plus the stop charge if the episode `stopped`
+    early here: the OT reward of standing still at this step against a finished
+    demonstration (a window of one repeated point against another, so the transport cost
+    is their distance; the nearest of the episode's demonstrations counts), for each step
+    cut off."""
     r = self._cfg.reward
     hist = state.info["history"]
     w = r.ot_window
@@ -212,17 +217,12 @@ class ResidualInsertion(Wrapper):
     def one(d):
       return optimal_transport.ot_step_reward(feats, valid, self._demo_features[d, idx],
                                               r.ot_epsilon, r.ot_iterations)
-    return jnp.max(jax.vmap(one)(state.info["demo_index"]))
-
-  def _end_reward(self, state: State) -> jax.Array:
-    """[] the OT reward of a robot standing still at this state against a demonstration
-    that has finished: a window of one repeated point against another, so the transport
-    cost is their distance (the nearest of the episode's demonstrations counts)."""
-    hand_rel = state.obs["ee_pose"][:3] - state.info["hole_pos"]
-    feats = ot_features(hand_rel, state.obs["tactile"],
-                        jnp.sum(state.info["tactile_rest"][..., 0], -1))
+    reward = jnp.max(jax.vmap(one)(state.info["demo_index"]))
+    if not r.charge_stopped_steps:
+      return reward
     ends = self._demo_features[state.info["demo_index"], -1]
-    return -jnp.min(safe_norm(ends - feats[None]))
+    standing = -jnp.min(safe_norm(ends - feats[-1][None]))
+    return reward + stop_charge(standing, stopped, self._episode_length - t)
 
   def reset(self, rng: jax.Array) -> State:
     return self._finish_reset(self.env.reset(rng))
@@ -255,11 +255,8 @@ class ResidualInsertion(Wrapper):
             + r.success * success - r.jerk * jerk
             - r.force * jnp.maximum(force - cfg.force_limit / 2, 0.0) / cfg.force_limit
             + r.safety * unsafe + r.blowup * blowup)
-    expert = self._expert_reward(nxt) if r.scheme != "task" else jnp.zeros(())
-    if r.scheme != "task" and r.charge_stopped_steps:
-      stopped = (unsafe & cfg.terminate_on_force) | blowup
-      expert = expert + stop_charge(self._end_reward(nxt), stopped,
-                                    self._episode_length - nxt.info["step_count"])
+    stopped = (unsafe & cfg.terminate_on_force) | blowup
+    expert = self._expert_reward(nxt, stopped) if r.scheme != "task" else jnp.zeros(())
     reward = {"task": task, "expert": r.expert * expert,
               "hybrid": task + r.expert * expert}[r.scheme]
     reward = jnp.where(jnp.isfinite(reward), reward, r.blowup)
