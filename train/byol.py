@@ -17,7 +17,6 @@ import numpy as np
 import optax
 from flax import struct
 from ml_collections import config_dict
-from tqdm import tqdm
 
 from mjx_tactile.datasets import episodes as episode_files
 from models import byol
@@ -100,23 +99,11 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
                       target=byol.ema_update(state.target, online, decay),
                       opt_state=opt_state), loss
 
-  bar = tqdm(total=total_steps, initial=int(state.step), desc=f"byol {config.modality}",
-             unit="step", disable=not progress)
-  loss = jnp.nan
-  for step in range(int(state.step), total_steps):
-    epoch, i = divmod(step, steps_per_epoch)
-    order = np.random.default_rng([config.seed, epoch]).permutation(n)
-    batch = data_parallel.shard_batch(jnp.asarray(data[order[i * batch_size:(i + 1) * batch_size]]), mesh)
-    state, loss = train_step(state, batch)
-    run.check_finite(float(loss), step)
-    done = step + 1
-    if done % config.log_every == 0 or done == total_steps:
-      run.log(done, epoch=epoch, train_loss=float(loss), seconds=time.perf_counter() - t0)
-      bar.set_postfix(loss=f"{float(loss):.4f}")
-    if done % config.checkpoint_every == 0 or done == total_steps:
-      run.save(done, state)
-    bar.update(1)
-  bar.close()
+  state, loss = run.train_epochs(
+      state, train_step,
+      lambda indices: data_parallel.shard_batch(jnp.asarray(data[indices]), mesh),
+      num_samples=n, batch_size=batch_size, total_steps=total_steps, config=config,
+      desc=f"byol {config.modality}", progress=progress)
   metrics = {"step": int(state.step), "train_loss": finite_or_none(loss), "seconds": time.perf_counter() - t0}
   run.write_json("final_metrics.json", metrics)
   run.close()

@@ -17,7 +17,6 @@ import numpy as np
 import optax
 from flax import struct
 from ml_collections import config_dict
-from tqdm import tqdm
 
 from mjx_tactile.datasets import episodes as episode_files
 from models import masked_trajectory_encoder as mte
@@ -142,26 +141,16 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
         for s in range(0, n_val, batch_size)]
     return float(np.mean(losses))
 
-  start = int(state.step)
-  bar = tqdm(total=total_steps, initial=start, desc="masked encoder", unit="step", disable=not progress)
-  loss = jnp.nan
-  for step in range(start, total_steps):
-    epoch, i = divmod(step, steps_per_epoch)
-    order = np.random.default_rng([config.seed, epoch]).permutation(n_train)
-    batch = data_parallel.shard_batch(trajectory_windows.as_batch(
-        train, order[i * batch_size:(i + 1) * batch_size], stats), mesh)
-    state, loss = train_step(state, batch)
-    run.check_finite(float(loss), step)
-    done = step + 1
-    if done % config.log_every == 0 or done == total_steps:
-      val_loss = validate(state.params) if done == total_steps or done % (config.log_every * 10) == 0 else ""
-      run.log(done, epoch=epoch, train_loss=float(loss), val_loss=val_loss,
-              seconds=time.perf_counter() - t0)
-      bar.set_postfix(loss=f"{float(loss):.4f}")
-    if done % config.checkpoint_every == 0 or done == total_steps:
-      run.save(done, state)
-    bar.update(1)
-  bar.close()
+  def periodic_val_loss(state, done) -> dict:
+    due = done == total_steps or done % (config.log_every * 10) == 0
+    return {"val_loss": validate(state.params) if due else ""}
+
+  state, loss = run.train_epochs(
+      state, train_step,
+      lambda indices: data_parallel.shard_batch(
+          trajectory_windows.as_batch(train, indices, stats), mesh),
+      num_samples=n_train, batch_size=batch_size, total_steps=total_steps, config=config,
+      desc="masked encoder", progress=progress, extra_scalars=periodic_val_loss)
   metrics = {"step": int(state.step), "train_loss": finite_or_none(loss), "val_loss": validate(state.params),
              "seconds": time.perf_counter() - t0}
   run.write_json("final_metrics.json", metrics)

@@ -5,9 +5,12 @@ import csv
 import json
 import math
 import os
+import time
 
+import numpy as np
 import orbax.checkpoint as ocp
 from ml_collections import config_dict
+from tqdm import tqdm
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:
@@ -93,6 +96,36 @@ class RunDirectory:
         self._tb.add_scalar(k.replace("_", "/", 1), float(v), step)
     self._csv.writerow([step] + [scalars.get(c, "") for c in self._columns])
     self._csv_file.flush()
+
+  def train_epochs(self, state, train_step, batch_of, *, num_samples: int, batch_size: int,
+                   total_steps: int, config: config_dict.ConfigDict, desc: str,
+                   progress: bool = True, extra_scalars=lambda state, done: {}):
+    """Runs `train_step(state, batch_of(indices)) -> (state, loss)` from `state.step` to
+    `total_steps` over epochs of a fresh permutation each (seeded by `config.seed` and the
+    epoch, so a resumed run sees the batches it would have seen), logging every
+    `config.log_every` steps (plus `extra_scalars(state, done)`), checkpointing every
+    `config.checkpoint_every` and at the end, stopping on a non-finite loss. Returns
+    (state, last loss)."""
+    steps_per_epoch = num_samples // batch_size
+    t0 = time.perf_counter()
+    bar = tqdm(total=total_steps, initial=int(state.step), desc=desc, unit="step",
+               disable=not progress)
+    loss = float("nan")
+    for step in range(int(state.step), total_steps):
+      epoch, i = divmod(step, steps_per_epoch)
+      order = np.random.default_rng([config.seed, epoch]).permutation(num_samples)
+      state, loss = train_step(state, batch_of(order[i * batch_size:(i + 1) * batch_size]))
+      self.check_finite(float(loss), step)
+      done = step + 1
+      if done % config.log_every == 0 or done == total_steps:
+        self.log(done, epoch=epoch, train_loss=float(loss), seconds=time.perf_counter() - t0,
+                 **extra_scalars(state, done))
+        bar.set_postfix(loss=f"{float(loss):.4f}")
+      if done % config.checkpoint_every == 0 or done == total_steps:
+        self.save(done, state)
+      bar.update(1)
+    bar.close()
+    return state, loss
 
   def write_json(self, name: str, content: dict) -> None:
     tmp = os.path.join(self.workdir, name + ".tmp")
