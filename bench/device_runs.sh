@@ -10,9 +10,9 @@ export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv | tee "$OUT/gpu.txt"
 case "$1" in
   sim)        # issues 2 and 3
-    timeout 330 python3 -m bench.sim --batches 16384 4096 1024 --steps 20 --c-batch 2048 2>&1 \
+    timeout 300 python3 -m bench.sim --batches 16384 1024 --steps 20 --c-batch 2048 2>&1 \
       | grep -v Warning | tee "$OUT/sim.txt"
-    ( time timeout 200 python3 -m mjx_tactile.demos --episodes 300 --batch 300 --out /tmp/peg ) \
+    ( time timeout 180 python3 -m mjx_tactile.demos --episodes 300 --batch 300 --out /tmp/peg ) \
       2>&1 | tail -12 | tee "$OUT/demos.txt"
     cp /tmp/peg/summary.json "$OUT/demos_summary.json" 2>/dev/null ;;
   retrieval)  # issue 4
