@@ -33,6 +33,24 @@ def test_a_stop_forfeits_the_standing_still_ot_reward_for_every_step_it_cuts_off
   assert residual_task.default_config().reward.charge_stopped_steps
 
 
+def test_a_stop_gives_back_the_progress_reward_so_a_stopped_episode_earns_none():
+  potentials = jnp.array([-3.0, -2.5, -1.0, -0.8])   # tip approaching the goal
+  never = jnp.zeros(3, bool)
+
+  def episode(stopped, blowup, forfeit=True):
+    return residual_task.progress_reward(potentials[1:], potentials[:-1], potentials[0],
+                                         stopped, blowup, forfeit)
+  np.testing.assert_allclose(episode(never, never), [0.5, 1.5, 0.2], rtol=1e-6)
+  stop_last = jnp.array([False, False, True])
+  # the stop step pays back 0.5 + 1.5 and earns nothing of its own 0.2
+  np.testing.assert_allclose(episode(stop_last, never), [0.5, 1.5, -2.0], rtol=1e-6)
+  assert float(jnp.sum(episode(stop_last, never))) == 0.0
+  np.testing.assert_allclose(episode(stop_last, stop_last), [0.5, 1.5, -2.0], rtol=1e-6)
+  np.testing.assert_allclose(episode(stop_last, stop_last, forfeit=False), [0.5, 1.5, 0.0])
+  np.testing.assert_allclose(episode(stop_last, never, forfeit=False), [0.5, 1.5, 0.2], rtol=1e-6)
+  assert residual_task.default_config().reward.forfeit_progress_on_stop
+
+
 def test_contact_load_is_the_largest_tared_wrist_or_pad_shear_force():
   tactile = jnp.zeros((2, 9, 3)).at[0, :, 1].set(0.5).at[1, 0, 2].set(-2.0)   # pad shears
   obs = {"ft": jnp.array([3.0, 4.0, 1.0, 0, 0, 0]), "tactile": tactile}

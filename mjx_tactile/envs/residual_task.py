@@ -51,6 +51,11 @@ def default_config() -> config_dict.ConfigDict:
           # off, as if the stopped robot stood there while the demonstrations finish: OT
           # rewards are <= 0, so without this, stopping early is what PPO learns
           charge_stopped_steps=True,
+          # ... and gives back the progress reward it has earned, so that an episode's
+          # shaping sums to zero unless it ends in time (Ng et al.'s constant terminal
+          # potential); without this, diving into the surface until the force limit
+          # earns ~+20 a cm of descent, which is what PPO from scratch learns
+          forfeit_progress_on_stop=True,
       ),
       force_limit=10.0,            # N, on each pad's shear load and at the wrist
       terminate_on_force=True,
@@ -76,6 +81,17 @@ def stop_charge(end_reward: jax.Array, stopped: jax.Array, steps_left: jax.Array
   `end_reward`, the OT reward of standing still where it stopped once the demonstrations
   have finished, for each of the `steps_left` steps it cuts off."""
   return jnp.where(stopped, steps_left * end_reward, 0.0)
+
+
+def progress_reward(potential: jax.Array, prev_potential: jax.Array, start_potential: jax.Array,
+                    stopped: jax.Array, blowup: jax.Array, forfeit: bool) -> jax.Array:
+  """[] the shaping term of one step before its weight: the change of potential; nothing
+  on a blow-up (its state is not physical); with `forfeit`, on a stop, minus all the
+  progress earned before it (`prev_potential - start_potential`)."""
+  change = jnp.where(blowup, 0.0, potential - prev_potential)
+  if forfeit:
+    change = jnp.where(stopped, start_potential - prev_potential, change)
+  return change
 
 
 def pad_shear(tactile: jax.Array) -> jax.Array:
@@ -235,6 +251,7 @@ class ResidualInsertion(Wrapper):
   def _finish_reset(self, state: State) -> State:
     info = {**state.info, "potential": jnp.zeros(())}
     info["potential"] = self._potential(state.replace(info=info))
+    info["potential_start"] = info["potential"]
     if self._cfg.reward.scheme != "task":
       info["demo_index"] = self._nearest_demos(info["hole_pos"])
     metrics = {**state.metrics, "force": jnp.zeros(()), "safety_stop": jnp.zeros(()),
@@ -251,11 +268,12 @@ class ResidualInsertion(Wrapper):
     potential = self._potential(nxt)
     actions = nxt.info["history"]["action"]
     jerk = jnp.sum((actions[-1] - 2 * actions[-2] + actions[-3]) ** 2)
-    task = (r.progress * jnp.where(blowup, 0.0, potential - state.info["potential"])
-            + r.success * success - r.jerk * jerk
+    stopped = (unsafe & cfg.terminate_on_force) | blowup
+    progress = progress_reward(potential, state.info["potential"], state.info["potential_start"],
+                               stopped, blowup, r.forfeit_progress_on_stop)
+    task = (r.progress * progress + r.success * success - r.jerk * jerk
             - r.force * jnp.maximum(force - cfg.force_limit / 2, 0.0) / cfg.force_limit
             + r.safety * unsafe + r.blowup * blowup)
-    stopped = (unsafe & cfg.terminate_on_force) | blowup
     expert = self._expert_reward(nxt, stopped) if r.scheme != "task" else jnp.zeros(())
     reward = {"task": task, "expert": r.expert * expert,
               "hybrid": task + r.expert * expert}[r.scheme]
