@@ -103,7 +103,7 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
       state, train_step,
       lambda indices: data_parallel.shard_batch(jnp.asarray(data[indices]), mesh),
       num_samples=n, batch_size=batch_size, total_steps=total_steps, config=config,
-      desc=f"byol {config.modality}", progress=progress)
+      desc=f"byol {config.modality}", progress=progress, started=t0)
   metrics = {"step": int(state.step), "train_loss": finite_or_none(loss), "seconds": time.perf_counter() - t0}
   run.write_json("final_metrics.json", metrics)
   run.close()

@@ -150,7 +150,7 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
       lambda indices: data_parallel.shard_batch(
           trajectory_windows.as_batch(train, indices, stats), mesh),
       num_samples=n_train, batch_size=batch_size, total_steps=total_steps, config=config,
-      desc="masked encoder", progress=progress, extra_scalars=periodic_val_loss)
+      desc="masked encoder", progress=progress, extra_scalars=periodic_val_loss, started=t0)
   metrics = {"step": int(state.step), "train_loss": finite_or_none(loss), "val_loss": validate(state.params),
              "seconds": time.perf_counter() - t0}
   run.write_json("final_metrics.json", metrics)

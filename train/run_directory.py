@@ -99,21 +99,25 @@ class RunDirectory:
 
   def train_epochs(self, state, train_step, batch_of, *, num_samples: int, batch_size: int,
                    total_steps: int, config: config_dict.ConfigDict, desc: str,
-                   progress: bool = True, extra_scalars=lambda state, done: {}):
+                   progress: bool = True, extra_scalars=lambda state, done: {},
+                   started: float | None = None):
     """Runs `train_step(state, batch_of(indices)) -> (state, loss)` from `state.step` to
     `total_steps` over epochs of a fresh permutation each (seeded by `config.seed` and the
     epoch, so a resumed run sees the batches it would have seen), logging every
     `config.log_every` steps (plus `extra_scalars(state, done)`), checkpointing every
     `config.checkpoint_every` and at the end, stopping on a non-finite loss. Returns
-    (state, last loss)."""
+    (state, last loss). The logged `seconds` count from `started` (a perf_counter time;
+    default now)."""
     steps_per_epoch = num_samples // batch_size
-    t0 = time.perf_counter()
+    t0 = time.perf_counter() if started is None else started
     bar = tqdm(total=total_steps, initial=int(state.step), desc=desc, unit="step",
                disable=not progress)
     loss = float("nan")
+    order_epoch, order = None, None
     for step in range(int(state.step), total_steps):
       epoch, i = divmod(step, steps_per_epoch)
-      order = np.random.default_rng([config.seed, epoch]).permutation(num_samples)
+      if epoch != order_epoch:
+        order_epoch, order = epoch, np.random.default_rng([config.seed, epoch]).permutation(num_samples)
       state, loss = train_step(state, batch_of(order[i * batch_size:(i + 1) * batch_size]))
       self.check_finite(float(loss), step)
       done = step + 1
