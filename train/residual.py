@@ -26,7 +26,9 @@ import os
 import sys
 import time
 
-os.environ.setdefault("MUJOCO_GL", "egl")   # before mujoco is imported: headless rendering
+from train import headless_gl
+
+headless_gl.choose_mujoco_gl()   # before mujoco is imported
 
 import jax
 import jax.numpy as jnp

@@ -83,7 +83,11 @@ def plot_conditions(results: list, path: str) -> None:
 
 def render_video(video: dict, path: str, cfg) -> str:
   """An animated GIF of the recorded episodes, or the reason there is none."""
-  os.environ.setdefault("MUJOCO_GL", "egl")
+  from train import headless_gl
+  headless_gl.choose_mujoco_gl()
+  if headless_gl.rendering_disabled():
+    return ("no video: rendering is disabled here (MUJOCO_GL="
+            f"{os.environ['MUJOCO_GL']}; set MUJOCO_GL=egl where libEGL is installed)")
   try:
     import mujoco
     from PIL import Image
