@@ -55,10 +55,18 @@ def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int,
   lengths, successes, t0 = [], [], time.perf_counter()
   bar = tqdm(total=episodes, desc=f"demos ({body.name})", unit="ep", disable=not progress)
   examples = []
+  compiled, seconds_in = None, {"compile": 0.0, "rollout": 0.0, "write": 0.0}
   for first in range(0, episodes, batch):
     count = min(batch, episodes - first)
     keys = expert.episode_keys(seed, first, batch)   # fixed batch: one compile
-    demo = jax.device_get(run(keys))
+    t = time.perf_counter()
+    if compiled is None:
+      compiled = run.lower(keys).compile()
+      seconds_in["compile"] = time.perf_counter() - t
+      t = time.perf_counter()
+    demo = jax.device_get(compiled(keys))
+    seconds_in["rollout"] += time.perf_counter() - t
+    t = time.perf_counter()
     for episode, attrs in recording.episodes_from_demonstrations(demo, env, body, first, seed, config):
       if attrs["episode_index"] >= first + count:
         break
@@ -68,9 +76,13 @@ def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int,
       successes.append(attrs["success"])
       if len(examples) < 4:
         examples.append(episode)
+    seconds_in["write"] += time.perf_counter() - t
     bar.update(count)
   bar.close()
   seconds = time.perf_counter() - t0
+  if progress:
+    print(f"[demos] {episodes} episodes in {seconds:.1f} s: compile {seconds_in['compile']:.1f} s, "
+          f"rollout {seconds_in['rollout']:.1f} s, recording and writing {seconds_in['write']:.1f} s")
   layouts = {p: {"taxels": env.tactile_sensors.num_taxels[i],
                  "grid": list(env.tactile_sensors.grid_shapes[i]),
                  "layout": env.config.scene.tactile_layout} for i, p in enumerate(recording.PADS)}
@@ -82,7 +94,8 @@ def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int,
       "length_mean": float(lengths.mean()), "length_min": int(lengths.min()),
       "length_max": int(lengths.max()),
       "steps_to_success_mean": float(lengths[successes].mean()) if successes.any() else None,
-      "seconds": seconds, "device": str(jax.devices()[0]),
+      "seconds": seconds, **{f"{k}_seconds": v for k, v in seconds_in.items()},
+      "device": str(jax.devices()[0]),
   }
   if replay:
     t1 = time.perf_counter()
@@ -155,6 +168,8 @@ def main(argv=None) -> int:
     parser.error("--out is required (or --validate DIR)")
   if args.episodes < 1 or args.batch < 1:
     parser.error("--episodes and --batch must be >= 1")
+  from mjx_tactile import compilation_cache
+  compilation_cache.enable()
   summary = generate(args.env, args.episodes, args.embodiment, args.out, args.batch, args.seed,
                      _parse_set(args.set), _parse_set(args.expert), replay=args.replay)
   print(json.dumps(summary, indent=2))

@@ -165,3 +165,17 @@ def test_demos_cli_names_a_bad_expert_field_before_building_the_env(tmp_path, mo
     demos.generate("PegInsertion", 2, "robot", str(tmp_path / "d"), 2, 0, {},
                    {"contact_speed": 0.0}, progress=False)
   assert not (tmp_path / "d").exists()
+
+
+def test_tactile_images_are_the_depth_map_of_each_episode(robot_dataset):
+  from mjx_tactile import envs
+  out, summary = robot_dataset
+  grid = envs.make("PegInsertion", **SHORT).tactile_sensors.grid_index(0)
+  for path in ep.episode_files(out):
+    arrays, _ = ep.read_episode(path)
+    for pad in recording.PADS:
+      depth = arrays[f"observations/tactile/{pad}"][..., 0]   # [T, N]
+      expected = np.round(np.clip(depth[:, grid] / recording.IMAGE_MAX_DEPTH, 0, 1) * 255)
+      np.testing.assert_array_equal(arrays[f"observations/tactile_image/{pad}"], expected)
+  parts = [summary[f"{k}_seconds"] for k in ("compile", "rollout", "write")]
+  assert all(p > 0 for p in parts) and sum(parts) <= summary["seconds"]

@@ -552,10 +552,8 @@ def main(argv):
   distributed.maybe_initialize()
   from absl import logging
   logging.set_verbosity(logging.WARNING)
-  # compiled MJX steps are reused by later runs and by --resume
-  jax.config.update("jax_compilation_cache_dir",
-                    os.environ.get("MJX_TACTILE_JAX_CACHE", os.path.expanduser("~/.cache/mjx_tactile/jax")))
-  jax.config.update("jax_persistent_cache_min_compile_time_secs", 5.0)
+  from mjx_tactile import compilation_cache
+  compilation_cache.enable()   # compiled MJX steps are reused by later runs and by --resume
   run(_CONFIG.value, resume=_RESUME.value)
 
 

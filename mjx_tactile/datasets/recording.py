@@ -34,13 +34,17 @@ def episodes_from_demonstrations(demo: expert.Demonstrations, env, body: embodim
   action, phase = np.asarray(demo.action), np.asarray(demo.phase)
   lengths, success = np.asarray(demo.length), np.asarray(demo.success)
   k_n = env.config.tactile.normal_stiffness
-  sensors = env.tactile_sensors
+  # the whole batch at once: one dispatch of the image op, not one compile per episode length
+  forces_all = hold(arrays["tactile"], body.tactile_every)   # [T, B, pads, N, 3]
+  depth_all = forces_all[..., :1] / k_n
+  grid = env.tactile_sensors.grid_index(0)
+  images_all = (np.asarray(tactile.depth_image(depth_all[..., 0], grid, IMAGE_MAX_DEPTH))
+                if grid.size else None)   # [T, B, pads, H, W]
   for b in range(action.shape[1]):
     index = first_index + b
     rng = np.random.default_rng([seed, index])
     steps = int(lengths[b])
-    forces = hold(arrays["tactile"][:steps, b], body.tactile_every)   # [T, pads, N, 3]
-    depth = forces[..., :1] / k_n
+    forces, depth = forces_all[:steps, b], depth_all[:steps, b]   # [T, pads, N, 3], [T, pads, N, 1]
     pads = {p: np.concatenate([depth[:, i], forces[:, i]], axis=-1) for i, p in enumerate(PADS)}
     episode = {
         "observations/qpos": arrays["qpos"][:steps, b],
@@ -51,11 +55,9 @@ def episodes_from_demonstrations(demo: expert.Demonstrations, env, body: embodim
         "action": action[:steps, b],
         "phase": phase[:steps, b].astype(np.int32),
     }
-    grid = sensors.grid_index(0)
-    if grid.size:
+    if images_all is not None:
       episode["observations/tactile_image"] = {
-          p: np.asarray(tactile.depth_image(depth[:, i, :, 0], grid, IMAGE_MAX_DEPTH))
-          for i, p in enumerate(PADS)}
+          p: images_all[:steps, b, i] for i, p in enumerate(PADS)}
     if "audio" in arrays:
       episode["observations/audio"] = arrays["audio"][:steps, b]
     attrs = {"scene": "PegInsertion", "config": config, "embodiment": body.name,
