@@ -1,6 +1,6 @@
 #!/bin/bash
 # The GPU figures that BENCHMARKS.md lacks, one device call per part (each fits 10 min):
-#   bash bench/device_runs.sh sim|retrieval|residual
+#   bash bench/device_runs.sh sim|demos|retrieval|residual|ppo|residual_rest
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
 # Before it, install the carried wheels (see NOTES.md, Tooling).
 set -o pipefail
@@ -9,25 +9,40 @@ mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv | tee "$OUT/gpu.txt"
 case "$1" in
-  sim)        # issues 2 and 3
-    timeout 300 python3 -m bench.sim --batches 16384 1024 --steps 20 --c-batch 2048 2>&1 \
-      | grep -v Warning | tee "$OUT/sim.txt"
-    ( time timeout 180 python3 -m mjx_tactile.demos --episodes 300 --batch 300 --out /tmp/peg ) \
-      2>&1 | tail -12 | tee "$OUT/demos.txt"
-    cp /tmp/peg/summary.json "$OUT/demos_summary.json" 2>/dev/null ;;
+  sim)        # issue 2: both start states (bench.sim --start), each timed against C MuJoCo
+    timeout 540 python3 -m bench.sim --batches 16384 1024 --steps 20 --c-batch 2048 2>&1 \
+      | grep -v Warning | tee "$OUT/sim.txt" ;;
+  demos)      # issue 3: 300 demonstrations from an empty compilation cache, then from a warm one
+    export MJX_TACTILE_JAX_CACHE=/tmp/jax_cache_demos
+    for run in cold warm; do
+      ( time timeout 240 python3 -m mjx_tactile.demos --episodes 300 --batch 300 --out /tmp/peg_$run ) \
+        2>&1 | grep -E "^\[demos\]|success_rate|_seconds|seconds|real" | tee "$OUT/demos_$run.txt"
+      cp /tmp/peg_$run/summary.json "$OUT/demos_summary_$run.json" 2>/dev/null
+    done ;;
   retrieval)  # issue 4
     timeout 540 python3 -m bench.retrieval --keys 10000 100000 1000000 --encoder-steps 20 2>&1 \
       | grep -v Warning | tee "$OUT/retrieval.txt" ;;
-  residual)   # issue 5, reduced to fit one call: prior vs hybrid residual, 2 conditions
-    timeout 540 python3 -m train.residual --config=configs/residual.py:gpu \
+  residual|residual_rest|ppo)
+    # issue 5, cut to fit one 10-minute call each (measured 2026-12-15 on an H100):
+    #   residual       prior + hybrid residual, seen 20 mm / unseen 25 mm        (458 s)
+    #   ppo            PPO from scratch, same steps and conditions               (377 s)
+    #   residual_rest  prior + hybrid on the preset's other conditions: seen 15 mm;
+    #                  unseen 10 mm, 3 deg hole tilt, 10 deg grasp misalignment  (not run yet)
+    variants="('prior','residual_hybrid')"; episodes=256
+    seen="({'scene.peg_size': 0.02},)"; unseen="({'scene.peg_size': 0.025},)"
+    if [ "$1" = ppo ]; then variants="('ppo',)"; episodes=64; fi   # its prior only builds the eval env
+    if [ "$1" = residual_rest ]; then
+      seen="({'scene.peg_size': 0.015},)"   # configs/residual.py: SEEN_15; UNSEEN_10, _TILT, _MISALIGN
+      unseen="({'scene.peg_size': 0.01}, {'scene.peg_size': 0.015, 'randomization.hole_tilt_max': 0.05235987755982989}, {'scene.peg_size': 0.015, 'randomization.grasp_misalignment_max': 0.17453292519943295})"
+    fi
+    timeout 560 python3 -m train.residual --config=configs/residual.py:gpu \
       --config.workdir=/tmp/residual_gpu --config.demos.dir=/tmp/peg_demonstrator \
-      --config.demos.episodes=256 --config.demos.batch=256 \
-      --config.variants="('prior','residual_hybrid')" --config.ppo.num_timesteps=1000000 \
-      --config.evaluation.seen="({'scene.peg_size': 0.02},)" \
-      --config.evaluation.unseen="({'scene.peg_size': 0.025},)" 2>&1 \
-      | tr '\r' '\n' | grep -v -E "^I[0-9]{4}|Warning|^$" | tail -60 | tee "$OUT/residual.txt"
-    mkdir -p "$OUT/residual_gpu"
-    cp /tmp/residual_gpu/*.md /tmp/residual_gpu/*.json /tmp/residual_gpu/*.png "$OUT/residual_gpu/" 2>/dev/null
-    cp /tmp/residual_gpu/variants/*/metrics.csv "$OUT/residual_gpu/" 2>/dev/null ;;
-  *) echo "usage: $0 sim|retrieval|residual"; exit 2 ;;
+      --config.demos.episodes=$episodes --config.demos.batch=$episodes \
+      --config.variants="$variants" --config.ppo.num_timesteps=1000000 \
+      --config.evaluation.seen="$seen" --config.evaluation.unseen="$unseen" 2>&1 \
+      | tr '\r' '\n' | grep -v -E "^I[0-9]{4}|Warning|^$|step/s, success" | tail -60 | tee "$OUT/$1.txt"
+    mkdir -p "$OUT/$1"
+    cp /tmp/residual_gpu/*.md /tmp/residual_gpu/*.json /tmp/residual_gpu/*.png "$OUT/$1/" 2>/dev/null
+    cp /tmp/residual_gpu/variants/*/metrics.csv "$OUT/$1/" 2>/dev/null ;;
+  *) echo "usage: $0 sim|demos|retrieval|residual|ppo|residual_rest"; exit 2 ;;
 esac
