@@ -93,7 +93,7 @@ def mjx_programs(env, steps: int) -> dict:
       return (d, acc + jnp.sum(sensors.sensordata(d))), None
     return jax.lax.scan(body, (data, 0.0), None, length=steps)[0]
 
-  return {"physics": jax.jit(jax.vmap(physics)), "physics_tactile": jax.jit(jax.vmap(physics_tactile))}
+  return {"physics_tactile": jax.jit(jax.vmap(physics_tactile)), "physics": jax.jit(jax.vmap(physics))}
 
 
 def bench_mjx(env, programs: dict, start: mujoco.MjData, ctrl: np.ndarray, batch: int) -> dict:
@@ -130,6 +130,8 @@ def main(argv=None):
   parser.add_argument("--c-batch", type=int, default=1024, help="C MuJoCo rollouts")
   parser.add_argument("--shape", default="cylinder")
   parser.add_argument("--layout", default="papillarray")
+  parser.add_argument("--proxy-cost", action=argparse.BooleanOptionalAction, default=True,
+                      help="also time physics alone (one more compile per batch size)")
   parser.add_argument("--start", nargs="+", default=["grasped", "inserting"],
                       choices=["grasped", "inserting"], help="start states (see start_states)")
   args = parser.parse_args(argv)
@@ -140,6 +142,8 @@ def main(argv=None):
         f"mujoco {mujoco.__version__} jax {jax.__version__}")
   states = start_states(env)
   programs = mjx_programs(env, args.steps)
+  if not args.proxy_cost:
+    del programs["physics"]
   for name in args.start:
     start, ctrl = states[name]
     t_c = bench_c(env, start, ctrl, args.c_batch, args.steps, nthread, sensors_on=True)
@@ -151,10 +155,16 @@ def main(argv=None):
     for batch in args.batches:
       t = bench_mjx(env, programs, start, ctrl, batch)
       n = batch * args.steps
+      versus_c = f"with tactile vs C all cores {n / t['physics_tactile'] / c_rate:.2f}x"
+      if "physics" not in t:
+        print(f"[{name}] MJX B={batch}: physics+tactile every step "
+              f"{n / t['physics_tactile']:,.0f} steps/s | {versus_c}")
+        continue
       share = t["physics_tactile"] / t["physics"] - 1.0
       print(f"[{name}] MJX B={batch}: physics {n / t['physics']:,.0f} steps/s | physics+tactile "
             f"every step {n / t['physics_tactile']:,.0f} steps/s | proxy cost {100 * share:+.1f}% "
-            f"of a physics step | with tactile vs C all cores {n / t['physics_tactile'] / c_rate:.2f}x")
+            f"of a physics step | {versus_c}")
+
 
 if __name__ == "__main__":
   main()
