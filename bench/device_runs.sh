@@ -1,6 +1,6 @@
 #!/bin/bash
 # The GPU figures that BENCHMARKS.md lacks, one device call per part (each fits 10 min):
-#   bash bench/device_runs.sh sim|demos|retrieval|residual|ppo|residual_rest|residual_rest2
+#   bash bench/device_runs.sh sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
 # Before it, install the carried wheels (see NOTES.md, Tooling).
 set -o pipefail
@@ -10,8 +10,13 @@ export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv | tee "$OUT/gpu.txt"
 case "$1" in
   sim)        # issue 2: both start states (bench.sim --start), each timed against C MuJoCo
-    timeout 540 python3 -m bench.sim --batches 16384 1024 --steps 20 --c-batch 2048 2>&1 \
+    timeout 560 python3 -m bench.sim --batches 16384 4096 1024 --steps 20 --c-batch 2048 --start inserting grasped 2>&1 \
       | grep -v Warning | tee "$OUT/sim.txt" ;;
+  sim_profile)  # issue 2: the MJX step stage by stage at B = 16384, both start states
+    for start in inserting grasped; do
+      timeout 270 python3 -m bench.sim_profile --batch 16384 --steps 20 --start $start 2>&1 \
+        | grep -v -i -E "warning|warp" | tee -a "$OUT/sim_profile.txt"
+    done ;;
   demos)      # issue 3: 300 demonstrations from an empty compilation cache, then from a warm one
     export MJX_TACTILE_JAX_CACHE=/tmp/jax_cache_demos
     for run in cold warm; do
@@ -49,5 +54,5 @@ case "$1" in
     mkdir -p "$OUT/$1"
     cp $work/*.md $work/*.json $work/*.png "$OUT/$1/" 2>/dev/null
     for v in $work/variants/*/; do cp "$v/metrics.csv" "$OUT/$1/$(basename "$v")_metrics.csv" 2>/dev/null; done ;;
-  *) echo "usage: $0 sim|demos|retrieval|residual|ppo|residual_rest|residual_rest2"; exit 2 ;;
+  *) echo "usage: $0 sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2"; exit 2 ;;
 esac
