@@ -118,7 +118,8 @@ def test_randomization_stays_in_its_ranges():
       "randomization.hole_tilt_max": float(np.deg2rad(3.0)),
       "randomization.grasp_misalignment_max": float(np.deg2rad(10.0))})
   keys = jax.random.split(jax.random.PRNGKey(5), 64)
-  info = jax.jit(jax.vmap(unseen.reset))(keys).info
+  drawn = jax.jit(jax.vmap(unseen.reset))(keys)
+  info = drawn.info
   r = np.hypot(info["hole_pos"][:, 0], info["hole_pos"][:, 1])
   assert r.min() >= 0.003 - 1e-7 and r.max() <= 0.010 + 1e-7
   tilt = 2 * np.arccos(np.clip(np.asarray(info["hole_quat"][:, 0]), -1, 1))
@@ -128,6 +129,18 @@ def test_randomization_stays_in_its_ranges():
   # directions cover the circle
   angles = np.arctan2(info["hole_pos"][:, 1], info["hole_pos"][:, 0])
   assert np.histogram(angles, bins=4, range=(-np.pi, np.pi))[0].min() > 0
+
+  # the seen env given the unseen values at runtime draws the same episodes (one compile
+  # for every condition of a scene, as train.residual's evaluation uses it)
+  seen = mjx_tactile.make("PegInsertion")
+  runtime = {k: np.float32(v) for k, v in unseen.randomization_values().items()}
+  assert runtime["hole_tilt_max"] > 0 and seen.randomization_values()["hole_tilt_max"] == 0
+  again = jax.jit(jax.vmap(seen.reset, in_axes=(0, None)))(keys, runtime)
+  for key in ("hole_pos", "hole_quat", "grasp_yaw"):
+    np.testing.assert_allclose(again.info[key], info[key], atol=1e-7, err_msg=key)
+  np.testing.assert_allclose(again.pipeline_state.qpos, drawn.pipeline_state.qpos, atol=1e-6)
+  with pytest.raises(ValueError, match="peg_size.*allowed"):
+    seen.randomization_values({"peg_size": 0.01})
 
 
 def test_scene_tactile_matches_c_mujoco_with_the_peg_on_the_rim(env):

@@ -311,3 +311,16 @@ def test_report_verdicts_compare_success_and_safety_stops_by_wilson_intervals():
   assert "fewer than the prior alone (95% intervals do not overlap)" in stops
   same = residual_report.ordering_sentences([prior, row("residual_task", 4, 16)])
   assert all("equal to the prior alone" in s for s in same)
+
+
+def test_conditions_of_one_scene_share_an_evaluator_group():
+  conditions = [("seen", {"scene.peg_size": 0.015}), ("seen", {"scene.peg_size": 0.02}),
+                ("unseen", {"scene.peg_size": 0.01}),
+                ("unseen", {"scene.peg_size": 0.015, "randomization.hole_tilt_max": 0.05}),
+                ("unseen", {"scene.peg_size": 0.015,
+                            "randomization.grasp_misalignment_max": 0.17})]
+  groups = residual.scene_groups(conditions)
+  assert [[c for _, c in g] for g in groups] == [
+      [conditions[0][1], conditions[3][1], conditions[4][1]], [conditions[1][1]],
+      [conditions[2][1]]]
+  assert [s for s, _ in groups[0]] == ["seen", "unseen", "unseen"]

@@ -41,6 +41,7 @@ from mjx_tactile import envs
 from mjx_tactile.datasets import retarget
 from mjx_tactile.envs import residual_task
 from mjx_tactile.envs import training as training_wrappers
+from mjx_tactile.envs.peg_insertion import RUNTIME_RANDOMIZATION
 from mjx_tactile.datasets import episodes as episode_files
 from models import encoder_prior
 from models import masked_trajectory_encoder as mte
@@ -367,14 +368,16 @@ def load_params(cfg, name: str, env, workdir: str):
 # -- evaluation ------------------------------------------------------------------------
 
 def make_evaluator(env, net, episode_length: int, ctrl_dt: float, record: int = 0):
-  """A jitted `(params, alpha, prior_gain, policy_scale, keys [E]) -> per-episode metrics`:
-  success, time to insert (s; nan if never), peak contact load (N), safety stop, blow-up.
+  """A jitted `(params, alpha, prior_gain, policy_scale, randomization, keys [E]) ->
+  per-episode metrics`: success, time to insert (s; nan if never), peak contact load (N),
+  safety stop, blow-up. `randomization` is the base env's runtime randomization (a dict
+  of every RUNTIME_RANDOMIZATION key), so conditions of one scene share one compile.
   With `record` > 0 it also returns the qpos [record, T, nq] and hole pose of the first
   `record` episodes for rendering."""
   dist = net.parametric_action_distribution
 
-  def one(params, alpha, gain, policy_scale, key):
-    state = env.reset_with(key, alpha, gain)
+  def one(params, alpha, gain, policy_scale, randomization, key):
+    state = env.reset_with(key, alpha, gain, randomization)
 
     def body(carry, _):
       state, done, t_success, peak, stopped, blown = carry
@@ -400,9 +403,9 @@ def make_evaluator(env, net, episode_length: int, ctrl_dt: float, record: int = 
            "safety_stop": stopped, "blowup": blown}
     return out, (qpos, state.pipeline_state.mocap_pos, state.pipeline_state.mocap_quat)
 
-  def run(params, alpha, gain, policy_scale, keys):
-    out, traj = jax.vmap(one, in_axes=(None, None, None, None, 0))(params, alpha, gain,
-                                                                  policy_scale, keys)
+  def run(params, alpha, gain, policy_scale, randomization, keys):
+    out, traj = jax.vmap(one, in_axes=(None, None, None, None, None, 0))(
+        params, alpha, gain, policy_scale, randomization, keys)
     if record:
       return out, jax.tree.map(lambda x: x[:record], traj)
     return out
@@ -437,9 +440,21 @@ def condition_name(condition: dict) -> str:
   return ", ".join(parts)
 
 
+def scene_groups(conditions: list[tuple[str, dict]]) -> list[list[tuple[str, dict]]]:
+  """`conditions` grouped by everything but their runtime randomization (the scene they
+  build), in first-seen order: one evaluator compile per group."""
+  groups: dict = {}
+  for split, condition in conditions:
+    scene = tuple(sorted((k, v) for k, v in condition.items()
+                         if k.removeprefix("randomization.") not in RUNTIME_RANDOMIZATION))
+    groups.setdefault(scene, []).append((split, condition))
+  return list(groups.values())
+
+
 @stage("evaluation")
 def evaluate_all(cfg, variants: list[str], workdir: str, progress: bool = True) -> dict:
-  """Every variant on every seen and unseen condition, on the robot embodiment."""
+  """Every variant on every seen and unseen condition, on the robot embodiment. Conditions
+  that differ only in runtime randomization share one compiled evaluator."""
   ev = cfg.evaluation
   parsed = {v: parse_variant(v) for v in variants}
   results = []
@@ -449,43 +464,49 @@ def evaluate_all(cfg, variants: list[str], workdir: str, progress: bool = True) 
   bar = tqdm(total=len(conditions) * len(variants), desc="evaluation", unit="run",
              disable=not progress)
   video = None
-  for split, condition in conditions:
+  for group in scene_groups(conditions):
     for modality in modalities:
       needs_audio = modality in ("A", "T+A")
-      base = envs.make("PegInsertion", **env_overrides(cfg, condition, needs_audio))
+      base = envs.make("PegInsertion", **env_overrides(cfg, group[0][1], needs_audio))
       prior, demos, encoder = _PRIORS[modality]
       task = task_config(cfg, {"kind": "residual", "scheme": "task", "modality": modality})
       env = residual_task.build(base, task, prior, demos, encoder=encoder)
       net, fresh = init_params(cfg, env, network_factory(cfg))
-      record = cfg.video.episodes if video is None and split == "seen" else 0
+      record = cfg.video.episodes if video is None and any(s == "seen" for s, _ in group) else 0
       evaluator = make_evaluator(env, net, cfg.env.episode_length, cfg.env.ctrl_dt, record)
-      for name, v in parsed.items():
-        if v["modality"] != modality:
-          continue
-        if v["kind"] == "prior":
-          params, alpha, gain, scale = fresh, 0.0, 1.0, 0.0
-        elif v["kind"] == "ppo":
-          params = load_params(cfg, name, env_for_variant(cfg, v, base), workdir)[1]
-          alpha, gain, scale = 1.0, 0.0, 1.0
-        else:
-          params = load_params(cfg, name, env, workdir)[1]
-          alpha, gain, scale = cfg.task.alpha, 1.0, 1.0
-        params = strong_types(params)
-        outs = []
-        for first in range(0, ev.episodes, ev.batch):
-          out = evaluator(params, np.float32(alpha), np.float32(gain), np.float32(scale),
-                          keys[first:first + ev.batch])
-          if record:
-            out, traj = out
-            if v["kind"] == "residual" and video is None:
-              video = {"variant": name, "condition": condition_name(condition),
-                       "traj": jax.device_get(traj), "overrides": env_overrides(cfg, condition)}
-          outs.append(jax.device_get(out))
-        merged = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
-        results.append({"variant": name, "split": split, "condition": condition_name(condition),
-                        **summarise(merged)})
-        bar.update(1)
+      for split, condition in group:
+        # the condition's own env validates its values; its scene equals `base`'s
+        randomization = {k: np.float32(v) for k, v in envs.make(
+            "PegInsertion", **env_overrides(cfg, condition, needs_audio)).randomization_values().items()}
+        for name, v in parsed.items():
+          if v["modality"] != modality:
+            continue
+          if v["kind"] == "prior":
+            params, alpha, gain, scale = fresh, 0.0, 1.0, 0.0
+          elif v["kind"] == "ppo":
+            params = load_params(cfg, name, env_for_variant(cfg, v, base), workdir)[1]
+            alpha, gain, scale = 1.0, 0.0, 1.0
+          else:
+            params = load_params(cfg, name, env, workdir)[1]
+            alpha, gain, scale = cfg.task.alpha, 1.0, 1.0
+          params = strong_types(params)
+          outs = []
+          for first in range(0, ev.episodes, ev.batch):
+            out = evaluator(params, np.float32(alpha), np.float32(gain), np.float32(scale),
+                            randomization, keys[first:first + ev.batch])
+            if record:
+              out, traj = out
+              if v["kind"] == "residual" and video is None and split == "seen":
+                video = {"variant": name, "condition": condition_name(condition),
+                         "traj": jax.device_get(traj), "overrides": env_overrides(cfg, condition)}
+            outs.append(jax.device_get(out))
+          merged = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+          results.append({"variant": name, "split": split, "condition": condition_name(condition),
+                          **summarise(merged)})
+          bar.update(1)
   bar.close()
+  order = {(split, condition_name(c)): i for i, (split, c) in enumerate(conditions)}
+  results.sort(key=lambda r: order[(r["split"], r["condition"])])   # stable: variant order kept
   return {"results": results, "video": video}
 
 

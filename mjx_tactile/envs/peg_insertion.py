@@ -21,6 +21,11 @@ from mjx_tactile import audio, tactile
 from mjx_tactile.scenes import peg_insertion as scene
 
 
+# randomization fields that reset() also takes as runtime values (the rest shape the scene)
+RUNTIME_RANDOMIZATION = ("hole_offset_min", "hole_offset_max", "hole_tilt_max",
+                         "grasp_misalignment_max")
+
+
 def default_config() -> config_dict.ConfigDict:
   return config_dict.create(
       scene=scene.default_config(),
@@ -168,18 +173,22 @@ class PegInsertion(Env):
   def n_substeps(self) -> int:
     return self._n_substeps
 
-  def reset(self, rng: jax.Array) -> State:
-    r = self._config.randomization
+  def reset(self, rng: jax.Array, randomization: dict | None = None) -> State:
+    """A fresh episode. `randomization` optionally replaces config values of
+    RUNTIME_RANDOMIZATION with (traceable) scalars, so one compiled reset serves several
+    evaluation conditions of the same scene."""
+    r = self.randomization_values(randomization)
     k_dir, k_mag, k_tilt_axis, k_tilt, k_grasp = jax.random.split(rng, 5)
     angle = jax.random.uniform(k_dir, (), minval=0.0, maxval=2 * jnp.pi)
-    magnitude = jax.random.uniform(k_mag, (), minval=r.hole_offset_min, maxval=r.hole_offset_max)
+    magnitude = jax.random.uniform(k_mag, (), minval=r["hole_offset_min"],
+                                   maxval=r["hole_offset_max"])
     hole_pos = jnp.stack([magnitude * jnp.cos(angle), magnitude * jnp.sin(angle), 0.0])
     tilt_dir = jax.random.uniform(k_tilt_axis, (), minval=0.0, maxval=2 * jnp.pi)
     tilt_axis = jnp.stack([jnp.cos(tilt_dir), jnp.sin(tilt_dir), 0.0])
-    tilt = jax.random.uniform(k_tilt, (), minval=0.0, maxval=r.hole_tilt_max)
+    tilt = jax.random.uniform(k_tilt, (), minval=0.0, maxval=r["hole_tilt_max"])
     hole_quat = _quat_axis_angle(tilt_axis, tilt)
-    grasp_yaw = jax.random.uniform(k_grasp, (), minval=-r.grasp_misalignment_max,
-                                   maxval=r.grasp_misalignment_max)
+    grasp_yaw = jax.random.uniform(k_grasp, (), minval=-r["grasp_misalignment_max"],
+                                   maxval=r["grasp_misalignment_max"])
     offset = self._config.grasp_offset
     grasp = jnp.stack([jnp.asarray(offset.x), jnp.asarray(offset.z), grasp_yaw])
     ctrl = jnp.asarray(self._home_ctrl).at[self._grasp_ctrl].set(grasp)
@@ -200,6 +209,17 @@ class PegInsertion(Env):
                "blowup": jnp.zeros(())}
     return State(pipeline_state=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
                  metrics=metrics, info=info)
+
+  def randomization_values(self, overrides: dict | None = None) -> dict:
+    """The config's RUNTIME_RANDOMIZATION values as a dict, with `overrides` (a subset of
+    its keys, values possibly traced) in place of them."""
+    r = self._config.randomization
+    values = {k: r[k] for k in RUNTIME_RANDOMIZATION}
+    unknown = sorted(set(overrides or {}) - set(values))
+    if unknown:
+      raise ValueError(f"randomization overrides {unknown} are not runtime values; allowed: "
+                       f"{list(RUNTIME_RANDOMIZATION)}")
+    return {**values, **(overrides or {})}
 
   def step(self, state: State, action: jax.Array) -> State:
     cfg = self._config

@@ -39,9 +39,10 @@ class ResidualWrapper(Wrapper):
   def reset(self, rng: jax.Array) -> State:
     return self.reset_with(rng, self._alpha, self._prior_gain)
 
-  def reset_with(self, rng: jax.Array, alpha, prior_gain) -> State:
-    """`reset` with alpha and prior_gain given as (traceable) values for this episode."""
-    state = self.env.reset(rng)
+  def reset_with(self, rng: jax.Array, alpha, prior_gain, randomization: dict | None = None) -> State:
+    """`reset` with alpha and prior_gain given as (traceable) values for this episode, and
+    optionally the base env's runtime randomization (PegInsertion.reset)."""
+    state = self.env.reset(rng, randomization) if randomization else self.env.reset(rng)
     gain = jnp.asarray(prior_gain, jnp.float32)
     prior = self._prior(state, gain)
     return state.replace(info={

@@ -120,9 +120,9 @@ class TaskContext(Wrapper):
       frame["audio"] = jnp.mean(obs["audio"], axis=0)
     return frame
 
-  def reset(self, rng: jax.Array) -> State:
+  def reset(self, rng: jax.Array, randomization: dict | None = None) -> State:
     rng_env, rng_hole = jax.random.split(rng)
-    state = self.env.reset(rng_env)
+    state = self.env.reset(rng_env, randomization) if randomization else self.env.reset(rng_env)
     error = jnp.clip(self._cfg.hole_estimate_noise * jax.random.normal(rng_hole, (2,)),
                      -self._cfg.hole_estimate_clip, self._cfg.hole_estimate_clip)
     hole_estimate = state.info["hole_pos"].at[:2].add(error)
@@ -243,10 +243,11 @@ class ResidualInsertion(Wrapper):
   def reset(self, rng: jax.Array) -> State:
     return self._finish_reset(self.env.reset(rng))
 
-  def reset_with(self, rng: jax.Array, alpha, prior_gain) -> State:
+  def reset_with(self, rng: jax.Array, alpha, prior_gain, randomization: dict | None = None) -> State:
     """An episode with its own residual scale and prior gain (one compile evaluates the
-    prior alone, residual policies and prior-free policies)."""
-    return self._finish_reset(self.env.reset_with(rng, alpha, prior_gain))
+    prior alone, residual policies and prior-free policies) and optionally its own runtime
+    randomization (one compile evaluates every condition of one scene)."""
+    return self._finish_reset(self.env.reset_with(rng, alpha, prior_gain, randomization))
 
   def _finish_reset(self, state: State) -> State:
     info = {**state.info, "potential": jnp.zeros(())}
