@@ -31,7 +31,8 @@ case "$1" in
     # issue 5, cut to fit one 10-minute call each (H100 times of 2026-12-15):
     #   residual        prior + hybrid residual, seen 20 mm / unseen 25 mm        (458 s)
     #   ppo             PPO from scratch, same steps and conditions               (377 s)
-    #   residual_rest   prior + hybrid, seen 15 mm / unseen 10 mm                 (not run yet)
+    #   residual_rest   prior + hybrid, seen 15 mm / unseen 10 mm, and 15 mm with a 3 deg hole
+    #                   tilt or a 10 deg misalignment (the 15 mm ones share one compile)
     #   residual_rest2  prior + hybrid, seen 20 mm / unseen 3 deg hole tilt, 10 deg misalignment
     # All share one workdir and dataset under runs/ (ignored, so a warm machine keeps them):
     # a variant trained by an earlier call is skipped and only evaluated on the new conditions.
@@ -41,7 +42,8 @@ case "$1" in
     seen="({'scene.peg_size': 0.02},)"; unseen="({'scene.peg_size': 0.025},)"
     case "$1" in
       ppo) variants="('ppo',)" ;;
-      residual_rest) seen="({'scene.peg_size': 0.015},)"; unseen="({'scene.peg_size': 0.01},)" ;;
+      residual_rest) seen="({'scene.peg_size': 0.015},)"
+        unseen="({'scene.peg_size': 0.01}, {'scene.peg_size': 0.015, 'randomization.hole_tilt_max': 0.05235987755982989}, {'scene.peg_size': 0.015, 'randomization.grasp_misalignment_max': 0.17453292519943295})" ;;
       residual_rest2)   # configs/residual.py UNSEEN_TILT and UNSEEN_MISALIGN (seen 20 mm again)
         unseen="({'scene.peg_size': 0.015, 'randomization.hole_tilt_max': 0.05235987755982989}, {'scene.peg_size': 0.015, 'randomization.grasp_misalignment_max': 0.17453292519943295})" ;;
     esac
