@@ -543,6 +543,10 @@ def run(cfg: config_dict.ConfigDict, resume: bool = False, progress: bool = True
     env = env_for_variant(cfg, v, base)
     summaries.append(stage(f"PPO {name}")(train_variant)(cfg, name, v, env, workdir, resume,
                                                          progress))
+    # XLA:CPU maps every compiled executable into the process; seven variants' PPO
+    # programs exceeded Linux's default 65,530 mappings (LLVM "Cannot allocate memory").
+    # Nothing compiled for one variant is reused by the next.
+    jax.clear_caches()
   evaluation = evaluate_all(cfg, variants, workdir, progress)
   report = {"config": cfg.to_dict(), "training": summaries, **evaluation,
             "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}",
