@@ -459,7 +459,8 @@ def evaluate_all(cfg, variants: list[str], workdir: str, progress: bool = True) 
   parsed = {v: parse_variant(v) for v in variants}
   results = []
   conditions = ([("seen", dict(c)) for c in ev.seen] + [("unseen", dict(c)) for c in ev.unseen])
-  modalities = sorted({p["modality"] for p in parsed.values()})
+  # in the order the variants name them: the video shows the first residual of the list
+  modalities = list(dict.fromkeys(p["modality"] for p in parsed.values()))
   keys = jax.random.split(jax.random.PRNGKey(cfg.seed + 10_000), ev.episodes)
   bar = tqdm(total=len(conditions) * len(variants), desc="evaluation", unit="run",
              disable=not progress)
@@ -506,7 +507,8 @@ def evaluate_all(cfg, variants: list[str], workdir: str, progress: bool = True) 
           bar.update(1)
   bar.close()
   order = {(split, condition_name(c)): i for i, (split, c) in enumerate(conditions)}
-  results.sort(key=lambda r: order[(r["split"], r["condition"])])   # stable: variant order kept
+  rank = {name: i for i, name in enumerate(parsed)}
+  results.sort(key=lambda r: (order[(r["split"], r["condition"])], rank[r["variant"]]))
   return {"results": results, "video": video}
 
 
