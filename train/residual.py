@@ -466,6 +466,10 @@ def evaluate_all(cfg, variants: list[str], workdir: str, progress: bool = True) 
              disable=not progress)
   video = None
   for group in scene_groups(conditions):
+    # each condition's own env validates its values (its scene equals the group's)
+    runs = [(split, condition, {k: np.float32(v) for k, v in envs.make(
+        "PegInsertion", **env_overrides(cfg, condition)).randomization_values().items()})
+        for split, condition in group]
     for modality in modalities:
       needs_audio = modality in ("A", "T+A")
       base = envs.make("PegInsertion", **env_overrides(cfg, group[0][1], needs_audio))
@@ -475,10 +479,7 @@ def evaluate_all(cfg, variants: list[str], workdir: str, progress: bool = True) 
       net, fresh = init_params(cfg, env, network_factory(cfg))
       record = cfg.video.episodes if video is None and any(s == "seen" for s, _ in group) else 0
       evaluator = make_evaluator(env, net, cfg.env.episode_length, cfg.env.ctrl_dt, record)
-      for split, condition in group:
-        # the condition's own env validates its values; its scene equals `base`'s
-        randomization = {k: np.float32(v) for k, v in envs.make(
-            "PegInsertion", **env_overrides(cfg, condition, needs_audio)).randomization_values().items()}
+      for split, condition, randomization in runs:
         for name, v in parsed.items():
           if v["modality"] != modality:
             continue
