@@ -1,5 +1,6 @@
 #!/bin/bash
 # The GPU figures that BENCHMARKS.md lacks, one device call per part (each fits 10 min):
+#   bash bench/device_runs.sh sim_profile [inserting|grasped]
 #   bash bench/device_runs.sh sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2
 #   bash bench/device_runs.sh residual_variant residual_task|residual_expert|residual_hybrid_A|residual_hybrid_TA
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
@@ -13,9 +14,10 @@ case "$1" in
   sim)        # issue 2: both start states (bench.sim --start), each timed against C MuJoCo
     timeout 560 python3 -m bench.sim --batches 16384 4096 1024 --steps 20 --c-batch 2048 --start inserting grasped 2>&1 \
       | grep -v Warning | tee "$OUT/sim.txt" ;;
-  sim_profile)  # issue 2: the MJX step stage by stage at B = 16384, both start states
-    for start in inserting grasped; do
-      timeout 270 python3 -m bench.sim_profile --batch 16384 --steps 20 --start $start 2>&1 \
+  sim_profile)  # issue 2: the MJX step stage by stage at B = 16384 ($2: the start states,
+                # default both; 160 s with compiles per state on the 2-core CPU at B = 16)
+    for start in ${2:-inserting grasped}; do
+      timeout 290 python3 -m bench.sim_profile --batch 16384 --steps 20 --start $start 2>&1 \
         | grep -v -i -E "warning|warp" | tee -a "$OUT/sim_profile.txt"
     done ;;
   demos)      # issue 3: 300 demonstrations from an empty compilation cache, then from a warm one
