@@ -324,3 +324,18 @@ def test_conditions_of_one_scene_share_an_evaluator_group():
       [conditions[0][1], conditions[3][1], conditions[4][1]], [conditions[1][1]],
       [conditions[2][1]]]
   assert [s for s, _ in groups[0]] == ["seen", "unseen", "unseen"]
+
+
+def test_results_are_reported_by_condition_then_in_the_variant_list_order():
+  conditions = [("seen", {"scene.peg_size": 0.015}), ("seen", {"scene.peg_size": 0.02}),
+                ("unseen", {"scene.peg_size": 0.015, "randomization.hole_tilt_max": 0.05})]
+  names = [residual.condition_name(c) for _, c in conditions]
+  variants = ["prior", "residual_task", "residual_hybrid_A"]   # not alphabetical
+  # the order evaluate_all produces them in: scene group (15 mm ones first), then modality
+  evaluated = [("residual_task", 0), ("prior", 0), ("residual_task", 2), ("prior", 2),
+               ("residual_hybrid_A", 0), ("residual_hybrid_A", 2),
+               ("residual_task", 1), ("prior", 1), ("residual_hybrid_A", 1)]
+  rows = [{"variant": v, "split": conditions[i][0], "condition": names[i]} for v, i in evaluated]
+  ordered = residual.in_report_order(rows, conditions, variants)
+  assert [(r["variant"], r["condition"]) for r in ordered] == [
+      (v, names[i]) for i in range(3) for v in variants]

@@ -507,10 +507,16 @@ def evaluate_all(cfg, variants: list[str], workdir: str, progress: bool = True) 
                           **summarise(merged)})
           bar.update(1)
   bar.close()
+  return {"results": in_report_order(results, conditions, variants), "video": video}
+
+
+def in_report_order(results: list[dict], conditions: list[tuple[str, dict]],
+                    variants: list[str]) -> list[dict]:
+  """`results` sorted by condition as configured (seen first), then by the variant list,
+  whatever order the scene groups and modalities evaluated them in."""
   order = {(split, condition_name(c)): i for i, (split, c) in enumerate(conditions)}
-  rank = {name: i for i, name in enumerate(parsed)}
-  results.sort(key=lambda r: (order[(r["split"], r["condition"])], rank[r["variant"]]))
-  return {"results": results, "video": video}
+  rank = {name: i for i, name in enumerate(variants)}
+  return sorted(results, key=lambda r: (order[(r["split"], r["condition"])], rank[r["variant"]]))
 
 
 def env_for_variant(cfg, variant: dict, base):
