@@ -38,11 +38,11 @@ from ml_collections import config_dict
 from tqdm import tqdm
 
 from mjx_tactile import envs
+from mjx_tactile.datasets import episodes as episode_files
 from mjx_tactile.datasets import retarget
 from mjx_tactile.envs import residual_task
 from mjx_tactile.envs import training as training_wrappers
 from mjx_tactile.envs.peg_insertion import RUNTIME_RANDOMIZATION
-from mjx_tactile.datasets import episodes as episode_files
 from models import encoder_prior
 from models import masked_trajectory_encoder as mte
 from models import retrieval_prior
@@ -397,7 +397,7 @@ def make_evaluator(env, net, episode_length: int, ctrl_dt: float, record: int = 
 
     init = (state, jnp.zeros((), bool), jnp.full((), jnp.nan), jnp.zeros(()),
             jnp.zeros((), bool), jnp.zeros((), bool))
-    (final, _, t_success, peak, stopped, blown), qpos = jax.lax.scan(
+    (_, _, t_success, peak, stopped, blown), qpos = jax.lax.scan(
         body, init, None, length=episode_length)
     out = {"success": jnp.isfinite(t_success), "time_to_insert": t_success, "peak_force": peak,
            "safety_stop": stopped, "blowup": blown}
