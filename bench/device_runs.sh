@@ -1,5 +1,6 @@
 #!/bin/bash
 # The GPU figures that BENCHMARKS.md lacks, one device call per part (each fits 10 min):
+#   bash bench/device_runs.sh first   (H100: demos + sim_profile inserting; other cards: sim)
 #   bash bench/device_runs.sh sim_profile [inserting|grasped]
 #   bash bench/device_runs.sh sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2
 #   bash bench/device_runs.sh residual_variant residual_task|residual_expert|residual_hybrid_A|residual_hybrid_TA
@@ -11,6 +12,10 @@ mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv | tee "$OUT/gpu.txt"
 case "$1" in
+  first)      # the first call of a session, by the card that came: issue 3's target is
+              # stated for an H100; bench.sim times its C baseline in the same run on any card
+    if grep -q H100 "$OUT/gpu.txt"; then "$0" demos; "$0" sim_profile inserting
+    else "$0" sim; fi ;;
   sim)        # issue 2: both start states (bench.sim --start), each timed against C MuJoCo
     timeout 560 python3 -m bench.sim --batches 16384 4096 1024 --steps 20 --c-batch 2048 --start inserting grasped 2>&1 \
       | grep -v Warning | tee "$OUT/sim.txt" ;;
