@@ -71,5 +71,5 @@ case "$1" in
     mkdir -p "$OUT/$1$2"
     cp $work/*.md $work/*.json $work/*.png "$OUT/$1$2/" 2>/dev/null
     for v in $work/variants/*/; do cp "$v/metrics.csv" "$OUT/$1$2/$(basename "$v")_metrics.csv" 2>/dev/null; done ;;
-  *) echo "usage: $0 sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_variant NAME"; exit 2 ;;
+  *) echo "usage: $0 first|sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_variant NAME"; exit 2 ;;
 esac
