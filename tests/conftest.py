@@ -4,6 +4,13 @@ compiled env function is built once and reused."""
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# Compiling dominates CPU tests: LLVM at -O1 compiles an env step in 36 s instead of 46 s
+# on 2 cores, with the same results. (-O0 is faster still but gives NaN gradients through
+# BYOL's training step, NOTES.md, Tooling.) Set before JAX starts its backend; subprocess
+# tests inherit it.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+  os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                             + " --xla_backend_optimization_level=1").strip()
 
 import tempfile  # noqa: E402
 

@@ -60,7 +60,7 @@ def test_brax_ppo_runs_on_4_devices_through_the_shim_and_our_auto_reset():
       "          progress_fn=lambda step, m: seen.append((step, m.get('training/sps'))))\n"
       "print('steps', seen[-1][0])\n")
   env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": os.getcwd(),
-         "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+         "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4"}
   out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                        timeout=300)
   assert out.returncode == 0, out.stderr[-3000:]

@@ -29,7 +29,7 @@ RUN = textwrap.dedent("""
 
 def _train(devices: int, data: str, workdir: str, out: str):
   env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": os.getcwd(),
-         "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}"}
+         "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}"}
   done = subprocess.run([sys.executable, "-c", RUN, data, workdir, out], env=env,
                         capture_output=True, text=True, timeout=600)
   if done.returncode != 0:

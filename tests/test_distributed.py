@@ -30,7 +30,7 @@ def test_explicit_variables_start_a_cluster():
     port = s.getsockname()[1]
   env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": os.getcwd(),
          "JAX_COORDINATOR_ADDRESS": f"localhost:{port}", "JAX_NUM_PROCESSES": "1",
-         "JAX_PROCESS_ID": "0", "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+         "JAX_PROCESS_ID": "0", "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"}
   code = ("from train import distributed; import jax; assert distributed.maybe_initialize(); "
           "print(jax.process_count(), jax.process_index(), jax.device_count())")
   out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,

@@ -196,7 +196,9 @@ def test_bad_models_are_refused():
 def test_write_fills_sensordata_as_c_mujoco(pad_model):
   m, mx, sensors, fwd, _ = pad_model
   qpos, qvel, ref = _sample(m, ["capsule"], np.random.default_rng(21), per_kind=1)
-  data = fwd(jnp.asarray(qpos[0]), jnp.asarray(qvel[0]))
-  assert np.abs(np.asarray(data.sensordata)).max() == 0.0   # what MJX leaves
-  written = jax.jit(sensors.write)(data)
-  np.testing.assert_allclose(np.asarray(written.sensordata), ref[0], atol=1e-5, rtol=1e-5)
+  # one jit: mjx.forward run eagerly dispatches (and compiles) op by op, minutes on CPU
+  left_by_mjx, written = jax.jit(lambda q, v: (fwd(q, v).sensordata,
+                                               sensors.write(fwd(q, v)).sensordata))(
+      jnp.asarray(qpos[0]), jnp.asarray(qvel[0]))
+  assert np.abs(np.asarray(left_by_mjx)).max() == 0.0   # what MJX leaves
+  np.testing.assert_allclose(np.asarray(written), ref[0], atol=1e-5, rtol=1e-5)
