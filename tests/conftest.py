@@ -40,3 +40,13 @@ def jit_reset(env):
 @pytest.fixture(scope="session")
 def jit_step(env):
   return jax.jit(env.step)
+
+
+@pytest.fixture(scope="session")
+def cpu_devices_env():
+  """`make(devices)`: the environment for a subprocess with `devices` host CPU devices,
+  keeping the suite's XLA flags."""
+  def make(devices: int) -> dict:
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}"
+    return {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": os.getcwd(), "XLA_FLAGS": flags}
+  return make

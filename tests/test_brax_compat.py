@@ -39,10 +39,9 @@ def test_the_shim_is_still_needed():
   assert out == "False"
 
 
-def test_brax_ppo_runs_on_4_devices_through_the_shim_and_our_auto_reset():
+def test_brax_ppo_runs_on_4_devices_through_the_shim_and_our_auto_reset(cpu_devices_env):
   # brax PPO pmaps over every local device; this is the path `train.residual` takes on a
   # multi-GPU host, here on 4 forced CPU devices in a fresh interpreter
-  import os
   import subprocess
   import sys
   code = (
@@ -59,9 +58,7 @@ def test_brax_ppo_runs_on_4_devices_through_the_shim_and_our_auto_reset():
       "          wrap_env_fn=training.wrap_for_training,\n"
       "          progress_fn=lambda step, m: seen.append((step, m.get('training/sps'))))\n"
       "print('steps', seen[-1][0])\n")
-  env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": os.getcwd(),
-         "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4"}
-  out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                       timeout=300)
+  out = subprocess.run([sys.executable, "-c", code], env=cpu_devices_env(4), capture_output=True,
+                       text=True, timeout=300)
   assert out.returncode == 0, out.stderr[-3000:]
   assert int(out.stdout.split()[-1]) >= 1024

@@ -2,7 +2,6 @@
 and match the one-device run. The device count is fixed when JAX starts, so the 4-device
 run is a fresh interpreter; both runs use the same dataset and config."""
 
-import os
 import subprocess
 import sys
 import textwrap
@@ -27,9 +26,7 @@ RUN = textwrap.dedent("""
 """)
 
 
-def _train(devices: int, data: str, workdir: str, out: str):
-  env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": os.getcwd(),
-         "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}"}
+def _train(env: dict, data: str, workdir: str, out: str):
   done = subprocess.run([sys.executable, "-c", RUN, data, workdir, out], env=env,
                         capture_output=True, text=True, timeout=600)
   if done.returncode != 0:
@@ -37,12 +34,13 @@ def _train(devices: int, data: str, workdir: str, out: str):
   return np.load(out)
 
 
-def test_masked_encoder_on_4_devices_matches_1_device(tmp_path):
+def test_masked_encoder_on_4_devices_matches_1_device(tmp_path, cpu_devices_env):
   sys.path.insert(0, "tests")
   from test_train_masked_encoder import _dataset
   _dataset(tmp_path / "data")
-  one = _train(1, str(tmp_path / "data"), str(tmp_path / "w1"), str(tmp_path / "one.npz"))
-  four = _train(4, str(tmp_path / "data"), str(tmp_path / "w4"), str(tmp_path / "four.npz"))
+  data = str(tmp_path / "data")
+  one = _train(cpu_devices_env(1), data, str(tmp_path / "w1"), str(tmp_path / "one.npz"))
+  four = _train(cpu_devices_env(4), data, str(tmp_path / "w4"), str(tmp_path / "four.npz"))
   assert int(one["devices"]) == 1 and int(four["devices"]) == 4
   assert len(one["loss"]) == len(four["loss"]) > 2
   # the first loss is computed before any update: the same function of the same params

@@ -1,7 +1,6 @@
 """train.distributed: a one-process cluster through the explicit environment variables
 initialises and sees its devices; no variables, no initialisation."""
 
-import os
 import socket
 import subprocess
 import sys
@@ -24,13 +23,12 @@ def test_incomplete_variables_are_named(monkeypatch):
     distributed.maybe_initialize()
 
 
-def test_explicit_variables_start_a_cluster():
+def test_explicit_variables_start_a_cluster(cpu_devices_env):
   with socket.socket() as s:
     s.bind(("localhost", 0))
     port = s.getsockname()[1]
-  env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": os.getcwd(),
-         "JAX_COORDINATOR_ADDRESS": f"localhost:{port}", "JAX_NUM_PROCESSES": "1",
-         "JAX_PROCESS_ID": "0", "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"}
+  env = {**cpu_devices_env(2), "JAX_COORDINATOR_ADDRESS": f"localhost:{port}",
+         "JAX_NUM_PROCESSES": "1", "JAX_PROCESS_ID": "0"}
   code = ("from train import distributed; import jax; assert distributed.maybe_initialize(); "
           "print(jax.process_count(), jax.process_index(), jax.device_count())")
   out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,

@@ -1,7 +1,6 @@
 """Sharded kNN over 4 (forced CPU) devices equals the single-device knn. The device
 count must be set before JAX starts, so the check runs in a fresh interpreter."""
 
-import os
 import subprocess
 import sys
 import textwrap
@@ -37,11 +36,9 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-def test_sharded_knn_equals_single_device_knn_on_4_devices():
-  env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4",
-         "JAX_PLATFORMS": "cpu", "PYTHONPATH": os.getcwd()}
-  out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True,
-                       timeout=300)
+def test_sharded_knn_equals_single_device_knn_on_4_devices(cpu_devices_env):
+  out = subprocess.run([sys.executable, "-c", SCRIPT], env=cpu_devices_env(4), capture_output=True,
+                       text=True, timeout=300)
   if out.returncode != 0:
     pytest.fail(out.stdout[-3000:] + out.stderr[-3000:])
   assert out.stdout.strip().endswith("OK")

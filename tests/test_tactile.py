@@ -196,9 +196,11 @@ def test_bad_models_are_refused():
 def test_write_fills_sensordata_as_c_mujoco(pad_model):
   m, mx, sensors, fwd, _ = pad_model
   qpos, qvel, ref = _sample(m, ["capsule"], np.random.default_rng(21), per_kind=1)
-  # one jit: mjx.forward run eagerly dispatches (and compiles) op by op, minutes on CPU
-  left_by_mjx, written = jax.jit(lambda q, v: (fwd(q, v).sensordata,
-                                               sensors.write(fwd(q, v)).sensordata))(
-      jnp.asarray(qpos[0]), jnp.asarray(qvel[0]))
+  @jax.jit   # mjx.forward run eagerly dispatches (and compiles) op by op, minutes on CPU
+  def left_and_written(q, v):
+    data = fwd(q, v)
+    return data.sensordata, sensors.write(data).sensordata
+
+  left_by_mjx, written = left_and_written(jnp.asarray(qpos[0]), jnp.asarray(qvel[0]))
   assert np.abs(np.asarray(left_by_mjx)).max() == 0.0   # what MJX leaves
   np.testing.assert_allclose(np.asarray(written), ref[0], atol=1e-5, rtol=1e-5)
