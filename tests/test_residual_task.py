@@ -339,3 +339,25 @@ def test_results_are_reported_by_condition_then_in_the_variant_list_order():
   ordered = residual.in_report_order(rows, conditions, variants)
   assert [(r["variant"], r["condition"]) for r in ordered] == [
       (v, names[i]) for i in range(3) for v in variants]
+
+
+def test_run_clears_jax_caches_after_each_trained_variant(tmp_path, monkeypatch):
+  """XLA:CPU maps every executable into the process; seven variants' PPO programs once
+  exceeded Linux's 65,530 mappings, so `run` drops compiled programs between variants."""
+  cfg = residual_config.get_config()
+  cfg.workdir = str(tmp_path)
+  cfg.variants = ("prior", "residual_task", "residual_hybrid", "ppo")
+  calls = []
+  monkeypatch.setattr(residual, "ensure_demos", lambda *a, **k: "cmd")
+  monkeypatch.setattr(residual, "build_prior", lambda *a, **k: (None, None, None))
+  monkeypatch.setattr(residual, "env_for_variant", lambda *a, **k: None)
+  monkeypatch.setattr(residual, "train_variant",
+                      lambda cfg, name, *a, **k: calls.append(name) or {"variant": name})
+  monkeypatch.setattr(residual.jax, "clear_caches", lambda: calls.append("clear"))
+  monkeypatch.setattr(residual, "evaluate_all",
+                      lambda *a, **k: calls.append("evaluate") or {"results": [], "video": None})
+  monkeypatch.setattr(residual.residual_report, "write", lambda *a, **k: None)
+  report = residual.run(cfg, progress=False)
+  assert calls == ["residual_task", "clear", "residual_hybrid", "clear", "ppo", "clear",
+                   "evaluate"]
+  assert [s["variant"] for s in report["training"]] == ["residual_task", "residual_hybrid", "ppo"]
