@@ -2,7 +2,7 @@
 # The GPU figures that BENCHMARKS.md lacks, one device call per part (each fits 10 min):
 #   bash bench/device_runs.sh first   (H100: demos + sim_profile inserting; other cards: sim)
 #   bash bench/device_runs.sh sim_profile [inserting|grasped]
-#   bash bench/device_runs.sh sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2
+#   bash bench/device_runs.sh sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15
 #   bash bench/device_runs.sh residual_variant residual_task|residual_expert|residual_hybrid_A|residual_hybrid_TA
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
 # Before it, install the carried wheels (see NOTES.md, Tooling).
@@ -35,13 +35,17 @@ case "$1" in
   retrieval)  # issue 4
     timeout 540 python3 -m bench.retrieval --keys 10000 100000 1000000 --encoder-steps 20 2>&1 \
       | grep -v Warning | tee "$OUT/retrieval.txt" ;;
-  residual|ppo|residual_rest|residual_rest2|residual_variant)
+  residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant)
     # issue 5, cut to fit one 10-minute call each (H100 times of 2026-12-15):
     #   residual        prior + hybrid residual, seen 20 mm / unseen 25 mm        (458 s)
     #   ppo             PPO from scratch, same steps and conditions               (377 s)
     #   residual_rest   prior + hybrid, seen 15 mm / unseen 10 mm, and 15 mm with a 3 deg hole
     #                   tilt or a 10 deg misalignment (the 15 mm ones share one compile)
     #   residual_rest2  prior + hybrid, seen 20 mm / unseen 3 deg hole tilt, 10 deg misalignment
+    #   residual_rest15 residual_rest less the 10 mm peg: one scene, one evaluator compile
+    #                   (for a budget too small for residual_rest)
+    # RESIDUAL_TIMEOUT (default 560 s) bounds train.residual; each evaluated row is logged as
+    # it comes, so a run cut short still returns the rows it finished.
     #   residual_variant NAME   prior + NAME (residual_task, residual_expert, residual_hybrid_A,
     #                   residual_hybrid_TA), seen 20 mm / unseen 25 mm (not run yet; the audio
     #                   ones use their own workdir and a dataset with audio)
@@ -59,17 +63,20 @@ case "$1" in
         case "$2" in *_A|*_TA) work=runs/gpu_residual_audio; demos=runs/gpu_demos_audio ;; esac ;;
       residual_rest) seen="({'scene.peg_size': 0.015},)"
         unseen="({'scene.peg_size': 0.01}, {'scene.peg_size': 0.015, 'randomization.hole_tilt_max': 0.05235987755982989}, {'scene.peg_size': 0.015, 'randomization.grasp_misalignment_max': 0.17453292519943295})" ;;
+      residual_rest15) seen="({'scene.peg_size': 0.015},)"
+        unseen="({'scene.peg_size': 0.015, 'randomization.hole_tilt_max': 0.05235987755982989}, {'scene.peg_size': 0.015, 'randomization.grasp_misalignment_max': 0.17453292519943295})" ;;
       residual_rest2)   # configs/residual.py UNSEEN_TILT and UNSEEN_MISALIGN (seen 20 mm again)
         unseen="({'scene.peg_size': 0.015, 'randomization.hole_tilt_max': 0.05235987755982989}, {'scene.peg_size': 0.015, 'randomization.grasp_misalignment_max': 0.17453292519943295})" ;;
     esac
-    timeout 560 python3 -m train.residual --config=configs/residual.py:gpu \
+    timeout ${RESIDUAL_TIMEOUT:-560} python3 -m train.residual --config=configs/residual.py:gpu \
       --config.workdir=$work --config.demos.dir=$demos \
       --config.demos.episodes=256 --config.demos.batch=256 \
       --config.variants="$variants" --config.ppo.num_timesteps=1000000 \
       --config.evaluation.seen="$seen" --config.evaluation.unseen="$unseen" 2>&1 \
-      | tr '\r' '\n' | grep -v -E "^I[0-9]{4}|Warning|^$|step/s, success" | tail -60 | tee "$OUT/$1$2.txt"
+      | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "^I[0-9]{4}|Warning|^$|step/s, success" \
+      | tee "$OUT/$1$2.log" | tail -60 | tee "$OUT/$1$2.txt"
     mkdir -p "$OUT/$1$2"
     cp $work/*.md $work/*.json $work/*.png "$OUT/$1$2/" 2>/dev/null
     for v in $work/variants/*/; do cp "$v/metrics.csv" "$OUT/$1$2/$(basename "$v")_metrics.csv" 2>/dev/null; done ;;
-  *) echo "usage: $0 first|sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_variant NAME"; exit 2 ;;
+  *) echo "usage: $0 first|sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant NAME"; exit 2 ;;
 esac

@@ -361,3 +361,11 @@ def test_run_clears_jax_caches_after_each_trained_variant(tmp_path, monkeypatch)
   assert calls == ["residual_task", "clear", "residual_hybrid", "clear", "ppo", "clear",
                    "evaluate"]
   assert [s["variant"] for s in report["training"]] == ["residual_task", "residual_hybrid", "ppo"]
+
+
+def test_result_line_states_the_counts_interval_and_stops():
+  row = {"variant": "prior", "split": "seen", "condition": "peg 20 mm", "episodes": 1000,
+         "successes": 212, "success_rate": 0.212, "ci95": list(residual.wilson_interval(212, 1000)),
+         "safety_stops": 747, "peak_force_mean": 9.73, "peak_force_max": 14.0}
+  assert residual.result_line(row) == ("[residual] prior on seen peg 20 mm: 212/1000 = 21.2% "
+                                       "[18.8, 23.8], 747 safety stops, peak force 9.7 / 14.0 N")
