@@ -44,29 +44,28 @@ case "$1" in
     #   residual_rest2  prior + hybrid, seen 20 mm / unseen 3 deg hole tilt, 10 deg misalignment
     #   residual_rest15 residual_rest less the 10 mm peg: one scene, one evaluator compile
     #                   (for a budget too small for residual_rest)
-    # RESIDUAL_TIMEOUT (default 560 s) bounds train.residual; each evaluated row is logged as
-    # it comes, so a run cut short still returns the rows it finished.
     #   residual_variant NAME   prior + NAME (residual_task, residual_expert, residual_hybrid_A,
     #                   residual_hybrid_TA), seen 20 mm / unseen 25 mm (not run yet; the audio
     #                   ones use their own workdir and a dataset with audio)
+    # RESIDUAL_TIMEOUT (default 560 s) bounds train.residual; each evaluated row is logged as
+    # it comes, so a run cut short still returns the rows it finished.
     # All share one workdir and dataset under runs/ (ignored, so a warm machine keeps them):
     # a variant trained by an earlier call is skipped and only evaluated on the new conditions.
     export MJX_TACTILE_JAX_CACHE=$PWD/runs/jax_cache
     work=runs/gpu_residual; demos=runs/gpu_demos
     variants="('prior','residual_hybrid')"
     seen="({'scene.peg_size': 0.02},)"; unseen="({'scene.peg_size': 0.025},)"
+    # configs/residual.py UNSEEN_TILT and UNSEEN_MISALIGN: a 15 mm peg, 3 deg hole tilt or 10 deg grasp misalignment
+    tilt_misalign="{'scene.peg_size': 0.015, 'randomization.hole_tilt_max': 0.05235987755982989}, {'scene.peg_size': 0.015, 'randomization.grasp_misalignment_max': 0.17453292519943295}"
     case "$1" in
       ppo) variants="('ppo',)" ;;
       residual_variant)
         [ -n "$2" ] || { echo "residual_variant needs a variant name"; exit 2; }
         variants="('prior','$2')"
         case "$2" in *_A|*_TA) work=runs/gpu_residual_audio; demos=runs/gpu_demos_audio ;; esac ;;
-      residual_rest) seen="({'scene.peg_size': 0.015},)"
-        unseen="({'scene.peg_size': 0.01}, {'scene.peg_size': 0.015, 'randomization.hole_tilt_max': 0.05235987755982989}, {'scene.peg_size': 0.015, 'randomization.grasp_misalignment_max': 0.17453292519943295})" ;;
-      residual_rest15) seen="({'scene.peg_size': 0.015},)"
-        unseen="({'scene.peg_size': 0.015, 'randomization.hole_tilt_max': 0.05235987755982989}, {'scene.peg_size': 0.015, 'randomization.grasp_misalignment_max': 0.17453292519943295})" ;;
-      residual_rest2)   # configs/residual.py UNSEEN_TILT and UNSEEN_MISALIGN (seen 20 mm again)
-        unseen="({'scene.peg_size': 0.015, 'randomization.hole_tilt_max': 0.05235987755982989}, {'scene.peg_size': 0.015, 'randomization.grasp_misalignment_max': 0.17453292519943295})" ;;
+      residual_rest) seen="({'scene.peg_size': 0.015},)"; unseen="({'scene.peg_size': 0.01}, $tilt_misalign)" ;;
+      residual_rest15) seen="({'scene.peg_size': 0.015},)"; unseen="($tilt_misalign)" ;;
+      residual_rest2) unseen="($tilt_misalign)" ;;   # seen 20 mm again
     esac
     timeout ${RESIDUAL_TIMEOUT:-560} python3 -m train.residual --config=configs/residual.py:gpu \
       --config.workdir=$work --config.demos.dir=$demos \

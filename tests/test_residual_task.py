@@ -16,6 +16,7 @@ from mjx_tactile.datasets import retarget
 from mjx_tactile.envs import residual_task
 from models import retrieval_prior
 from train import residual
+from train import residual_report
 
 
 def test_a_stop_forfeits_the_standing_still_ot_reward_for_every_step_it_cuts_off():
@@ -367,5 +368,5 @@ def test_result_line_states_the_counts_interval_and_stops():
   row = {"variant": "prior", "split": "seen", "condition": "peg 20 mm", "episodes": 1000,
          "successes": 212, "success_rate": 0.212, "ci95": list(residual.wilson_interval(212, 1000)),
          "safety_stops": 747, "peak_force_mean": 9.73, "peak_force_max": 14.0}
-  assert residual.result_line(row) == ("[residual] prior on seen peg 20 mm: 212/1000 = 21.2% "
+  assert residual_report.result_line(row) == ("[residual] prior on seen peg 20 mm: 212/1000 = 21.2% "
                                        "[18.8, 23.8], 747 safety stops, peak force 9.7 / 14.0 N")

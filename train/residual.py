@@ -431,15 +431,6 @@ def summarise(out: dict) -> dict:
           "blowups": int(np.asarray(out["blowup"]).sum())}
 
 
-def result_line(row: dict) -> str:
-  """One evaluated (variant, condition) as a log line."""
-  lo, hi = row["ci95"]
-  return (f"[residual] {row['variant']} on {row['split']} {row['condition']}: "
-          f"{row['successes']}/{row['episodes']} = {100 * row['success_rate']:.1f}% "
-          f"[{100 * lo:.1f}, {100 * hi:.1f}], {row['safety_stops']} safety stops, "
-          f"peak force {row['peak_force_mean']:.1f} / {row['peak_force_max']:.1f} N")
-
-
 def condition_name(condition: dict) -> str:
   parts = [f"peg {condition.get('scene.peg_size', 0.02) * 1000:g} mm"]
   if condition.get("randomization.hole_tilt_max"):
@@ -514,7 +505,7 @@ def evaluate_all(cfg, variants: list[str], workdir: str, progress: bool = True) 
           merged = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
           results.append({"variant": name, "split": split, "condition": condition_name(condition),
                           **summarise(merged)})
-          tqdm.write(result_line(results[-1]))   # as it comes: a run cut short keeps its rows
+          tqdm.write(residual_report.result_line(results[-1]))   # as it comes: a run cut short keeps its rows
           bar.update(1)
   bar.close()
   return {"results": in_report_order(results, conditions, variants), "video": video}

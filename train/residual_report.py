@@ -124,6 +124,13 @@ def _fmt_rate(r: dict) -> str:
   return f"{100 * r['success_rate']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]"
 
 
+def result_line(r: dict) -> str:
+  """One evaluated (variant, condition) as a log line."""
+  return (f"[residual] {r['variant']} on {r['split']} {r['condition']}: "
+          f"{r['successes']}/{r['episodes']} = {_fmt_rate(r)}, {r['safety_stops']} safety stops, "
+          f"peak force {r['peak_force_mean']:.1f} / {r['peak_force_max']:.1f} N")
+
+
 def _verdict(rate: float, ci, prior_rate: float, prior_ci, more: str, less: str) -> str:
   lo, hi = ci
   prior_lo, prior_hi = prior_ci
