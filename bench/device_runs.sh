@@ -45,8 +45,9 @@ case "$1" in
     #   residual_rest15 residual_rest less the 10 mm peg: one scene, one evaluator compile
     #                   (for a budget too small for residual_rest)
     #   residual_variant NAME   prior + NAME (residual_task, residual_expert, residual_hybrid_A,
-    #                   residual_hybrid_TA), seen 20 mm / unseen 25 mm (not run yet; the audio
-    #                   ones use their own workdir and a dataset with audio)
+    #                   residual_hybrid_TA), seen 20 mm / unseen 25 mm; the audio ones use
+    #                   their own workdir, a dataset with audio and their own modality's prior
+    #                   (prior_A, prior_TA): one evaluator per scene, so that they fit a call
     # RESIDUAL_TIMEOUT (default 560 s) bounds train.residual; each evaluated row is logged as
     # it comes, so a run cut short still returns the rows it finished.
     # All share one workdir and dataset under runs/ (ignored, so a warm machine keeps them):
@@ -62,7 +63,8 @@ case "$1" in
       residual_variant)
         [ -n "$2" ] || { echo "residual_variant needs a variant name"; exit 2; }
         variants="('prior','$2')"
-        case "$2" in *_A|*_TA) work=runs/gpu_residual_audio; demos=runs/gpu_demos_audio ;; esac ;;
+        case "$2" in *_A|*_TA) variants="('prior_${2##*_}','$2')"
+                               work=runs/gpu_residual_audio; demos=runs/gpu_demos_audio ;; esac ;;
       residual_rest) seen="({'scene.peg_size': 0.015},)"; unseen="({'scene.peg_size': 0.01}, $tilt_misalign)" ;;
       residual_rest15) seen="({'scene.peg_size': 0.015},)"; unseen="($tilt_misalign)" ;;
       residual_rest2) unseen="($tilt_misalign)" ;;   # seen 20 mm again

@@ -85,11 +85,12 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
           init_noise_std=0.3,
           residual_init_scale=0.01,     # std of the last layer's init: residual starts near 0
       ),
-      # prior: the retrieval prior alone; ppo: PPO from scratch with no prior (Tactile-RL);
+      # prior: the retrieval prior alone (T; prior_A and prior_TA retrieve on those
+      # modalities); ppo: PPO from scratch with no prior (Tactile-RL);
       # residual_<scheme>[_<modality>]: residual PPO with reward task/expert/hybrid and
       # observations T (default), A or TA.
-      variants=(("prior", "ppo", "residual_task", "residual_expert", "residual_hybrid",
-                 "residual_hybrid_A", "residual_hybrid_TA") if gpu
+      variants=(("prior", "prior_A", "prior_TA", "ppo", "residual_task", "residual_expert",
+                 "residual_hybrid", "residual_hybrid_A", "residual_hybrid_TA") if gpu
                 else ("prior", "residual_hybrid")),
       evaluation=config_dict.create(
           episodes=1000 if gpu else 32,

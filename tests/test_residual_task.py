@@ -131,6 +131,16 @@ def test_cli_refuses_unknown_keys_listing_the_valid_ones():
     residual.parse_variant("residual_fancy")
 
 
+def test_variant_names_parse_to_kind_scheme_and_modality():
+  assert residual.parse_variant("prior") == {"kind": "prior", "scheme": "task", "modality": "T"}
+  assert residual.parse_variant("prior_TA")["modality"] == "T+A"
+  assert residual.parse_variant("residual_expert_A") == {
+      "kind": "residual", "scheme": "expert", "modality": "A"}
+  for bad in ("prior_T", "prior_B", "prior_A_TA", "ppo_A", "residual_hybrid_X"):
+    with pytest.raises(ValueError, match="unknown variant"):
+      residual.parse_variant(bad)
+
+
 def test_missing_dataset_message_gives_the_exact_command(tmp_path):
   cfg = residual_config.get_config()
   cfg.demos.dir = str(tmp_path / "none")
@@ -312,6 +322,50 @@ def test_report_verdicts_compare_success_and_safety_stops_by_wilson_intervals():
   assert "fewer than the prior alone (95% intervals do not overlap)" in stops
   same = residual_report.ordering_sentences([prior, row("residual_task", 4, 16)])
   assert all("equal to the prior alone" in s for s in same)
+  # an audio residual is compared with the audio prior where it was evaluated, else with
+  # the T prior, and the sentence names which
+  audio = row("residual_hybrid_A", 4, 16)
+  against_t = residual_report.ordering_sentences([prior, audio])
+  assert all("for prior:" in s and "equal to" in s for s in against_t)
+  against_a = residual_report.ordering_sentences([prior, row("prior_A", 0, 30), audio])
+  assert "12.5% vs 0.0% for prior_A" in against_a[0]
+  assert "16 of 32 episodes vs 30 of 32 for prior_A: fewer" in against_a[1]
+
+
+def test_evaluation_runs_each_prior_variant_on_the_prior_of_its_modality(tmp_path,
+                                                                        monkeypatch):
+  """prior_A is the audio prior alone (alpha 0 on the A env), prior the tactile one."""
+  cfg = residual_config.get_config()
+  cfg.evaluation.episodes = cfg.evaluation.batch = 4
+  cfg.evaluation.seen, cfg.evaluation.unseen = ({"scene.peg_size": 0.02},), ()
+  cfg.video.episodes = 0
+  priors = {"T": "tactile prior", "A": "audio prior"}
+  monkeypatch.setattr(residual, "_PRIORS", {m: (p, None, None) for m, p in priors.items()})
+
+  class Scene:
+    def randomization_values(self):
+      return {}
+  monkeypatch.setattr(residual.envs, "make", lambda *a, **k: Scene())
+  monkeypatch.setattr(residual.residual_task, "build",
+                      lambda base, task, prior, demos, encoder=None: prior)
+  monkeypatch.setattr(residual, "init_params", lambda cfg, env, factory: (None, "fresh"))
+  monkeypatch.setattr(residual, "network_factory", lambda cfg: None)
+  calls = []
+
+  def make_evaluator(env, net, episode_length, ctrl_dt, record):
+    def evaluate(params, alpha, gain, scale, randomization, keys):
+      calls.append((env, float(alpha), float(gain), params))
+      n = len(keys)
+      # the tactile prior inserts every episode, the audio prior none
+      return {"success": np.full(n, env == "tactile prior"), "time_to_insert": np.ones(n),
+              "peak_force": np.ones(n), "safety_stop": np.zeros(n, bool),
+              "blowup": np.zeros(n, bool)}
+    return evaluate
+  monkeypatch.setattr(residual, "make_evaluator", make_evaluator)
+  out = residual.evaluate_all(cfg, ["prior", "prior_A"], str(tmp_path), progress=False)
+  assert [(r["variant"], r["successes"]) for r in out["results"]] == [("prior", 4),
+                                                                      ("prior_A", 0)]
+  assert calls == [("tactile prior", 0.0, 1.0, "fresh"), ("audio prior", 0.0, 1.0, "fresh")]
 
 
 def test_conditions_of_one_scene_share_an_evaluator_group():

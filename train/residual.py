@@ -71,17 +71,21 @@ def stage(name: str):
 # -- configuration -------------------------------------------------------------------
 
 def parse_variant(name: str) -> dict:
-  """'prior', 'ppo', or 'residual_<task|expert|hybrid>[_<T|A|TA>]'."""
+  """'prior' (the T prior), 'prior_<A|TA>' (the prior retrieving on that modality), 'ppo',
+  or 'residual_<task|expert|hybrid>[_<T|A|TA>]'."""
   if name in ("prior", "ppo"):
     return {"kind": name, "scheme": "task", "modality": "T"}
   parts = name.split("_")
   modality = {"T": "T", "A": "A", "TA": "T+A"}
+  if len(parts) == 2 and parts[0] == "prior" and parts[1] in ("A", "TA"):
+    return {"kind": "prior", "scheme": "task", "modality": modality[parts[1]]}
   if (len(parts) in (2, 3) and parts[0] == "residual" and parts[1] in residual_task.REWARD_SCHEMES
       and (len(parts) == 2 or parts[2] in modality)):
     return {"kind": "residual", "scheme": parts[1],
             "modality": modality[parts[2]] if len(parts) == 3 else "T"}
-  raise ValueError(f"unknown variant {name!r}: use 'prior', 'ppo' or residual_<scheme>[_<modality>] "
-                   f"with scheme in {residual_task.REWARD_SCHEMES} and modality in T, A, TA")
+  raise ValueError(f"unknown variant {name!r}: use 'prior', prior_<A|TA>, 'ppo' or "
+                   f"residual_<scheme>[_<modality>] with scheme in "
+                   f"{residual_task.REWARD_SCHEMES} and modality in T, A, TA")
 
 
 def env_overrides(cfg: config_dict.ConfigDict, condition: dict | None = None,

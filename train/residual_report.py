@@ -144,27 +144,37 @@ def _verdict(rate: float, ci, prior_rate: float, prior_ci, more: str, less: str)
           "intervals overlap: no measurable difference")
 
 
+def own_prior(variant: str) -> str:
+  """The prior variant retrieving on `variant`'s modality: residual_hybrid_A -> prior_A."""
+  modality = variant.split("_")[2] if variant.count("_") == 2 else "T"
+  return "prior" if modality == "T" else f"prior_{modality}"
+
+
 def ordering_sentences(results: list) -> list[str]:
   """Plain statements of what the numbers show, computed from them: success, then safety
-  stops, of each residual against the prior under the same condition."""
+  stops, of each residual against the prior under the same condition: the prior of its
+  own modality where that was evaluated, else the T prior (`prior`), named either way."""
   out = []
   by = {(r["variant"], r["split"], r["condition"]): r for r in results}
   for (variant, split, condition), r in by.items():
     if not variant.startswith("residual"):
       continue
-    prior = by.get(("prior", split, condition))
+    name = own_prior(variant)
+    if (name, split, condition) not in by:
+      name = "prior"
+    prior = by.get((name, split, condition))
     if prior is None:
       continue
     verdict = _verdict(r["success_rate"], r["ci95"], prior["success_rate"], prior["ci95"],
                        "higher", "lower")
     out.append(f"{variant} on {split} ({condition}): {100 * r['success_rate']:.1f}% vs "
-               f"{100 * prior['success_rate']:.1f}% for the prior: {verdict}.")
+               f"{100 * prior['success_rate']:.1f}% for {name}: {verdict}.")
     n, prior_n = r["episodes"], prior["episodes"]
     stops, prior_stops = r["safety_stops"], prior["safety_stops"]
     verdict = _verdict(stops / n, wilson_interval(stops, n), prior_stops / prior_n,
                        wilson_interval(prior_stops, prior_n), "more", "fewer")
     out.append(f"{variant} on {split} ({condition}): safety stops in {stops} of {n} "
-               f"episodes vs {prior_stops} of {prior_n} for the prior: {verdict}.")
+               f"episodes vs {prior_stops} of {prior_n} for {name}: {verdict}.")
   return out
 
 
