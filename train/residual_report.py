@@ -144,12 +144,6 @@ def _verdict(rate: float, ci, prior_rate: float, prior_ci, more: str, less: str)
           "intervals overlap: no measurable difference")
 
 
-def own_prior(variant: str) -> str:
-  """The prior variant retrieving on `variant`'s modality: residual_hybrid_A -> prior_A."""
-  modality = variant.split("_")[2] if variant.count("_") == 2 else "T"
-  return "prior" if modality == "T" else f"prior_{modality}"
-
-
 def ordering_sentences(results: list) -> list[str]:
   """Plain statements of what the numbers show, computed from them: success, then safety
   stops, of each residual against the prior under the same condition: the prior of its
@@ -159,7 +153,8 @@ def ordering_sentences(results: list) -> list[str]:
   for (variant, split, condition), r in by.items():
     if not variant.startswith("residual"):
       continue
-    name = own_prior(variant)
+    # residual_hybrid_A -> prior_A; a T residual has no prior_<suffix> and gets `prior`
+    name = f"prior_{variant.rsplit('_', 1)[-1]}"
     if (name, split, condition) not in by:
       name = "prior"
     prior = by.get((name, split, condition))
