@@ -75,9 +75,13 @@ case "$1" in
       --config.variants="$variants" --config.ppo.num_timesteps=1000000 \
       --config.evaluation.seen="$seen" --config.evaluation.unseen="$unseen" 2>&1 \
       | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "^I[0-9]{4}|Warning|^$|step/s, success" \
-      | tee "$OUT/$1$2.log" | tail -60 | tee "$OUT/$1$2.txt"
+      | tee "$OUT/$1$2.log" | tail -60
+    # $OUT returns at most 8 files: gpu.txt, the log, 5 run files and this call's variants'
+    # metrics (not those an earlier call left in the shared workdir)
     mkdir -p "$OUT/$1$2"
     cp $work/*.md $work/*.json $work/*.png "$OUT/$1$2/" 2>/dev/null
-    for v in $work/variants/*/; do cp "$v/metrics.csv" "$OUT/$1$2/$(basename "$v")_metrics.csv" 2>/dev/null; done ;;
+    for v in $(echo "$variants" | tr -d "()' " | tr ',' ' '); do
+      cp "$work/variants/$v/metrics.csv" "$OUT/$1$2/${v}_metrics.csv" 2>/dev/null
+    done ;;
   *) echo "usage: $0 first|sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant NAME"; exit 2 ;;
 esac
