@@ -5,12 +5,14 @@
 #   bash bench/device_runs.sh sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15
 #   bash bench/device_runs.sh residual_variant residual_task|residual_expert|residual_hybrid_A|residual_hybrid_TA
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
-# Before it, install the carried wheels (see NOTES.md, Tooling).
+# Before it, install the carried wheels; carry .gl too for the video (NOTES.md, Tooling).
 set -o pipefail
 OUT=${OUT:-/tmp/device_out}
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv | tee "$OUT/gpu.txt"
+# The GPU image has no libEGL; carried as .gl/*.deb (NOTES.md, Tooling) it renders the video
+if compgen -G ".gl/*.deb" >/dev/null; then for f in .gl/*.deb; do dpkg -x "$f" /; done; ldconfig; fi
 case "$1" in
   first)      # the first call of a session, by the card that came: issue 3's target is
               # stated for an H100; bench.sim times its C baseline in the same run on any card
@@ -76,10 +78,10 @@ case "$1" in
       --config.evaluation.seen="$seen" --config.evaluation.unseen="$unseen" 2>&1 \
       | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "^I[0-9]{4}|Warning|^$|step/s, success" \
       | tee "$OUT/$1$2.log" | tail -60
-    # $OUT returns at most 8 files: gpu.txt, the log, 5 run files and this call's variants'
-    # metrics (not those an earlier call left in the shared workdir)
+    # $OUT returns at most 8 files: gpu.txt, the log, the report, results, 2 plots, the video
+    # and this call's residual's metrics (not those an earlier call left in the workdir)
     mkdir -p "$OUT/$1$2"
-    cp $work/*.md $work/*.json $work/*.png "$OUT/$1$2/" 2>/dev/null
+    cp $work/report.md $work/results.json $work/*.png $work/*.gif "$OUT/$1$2/" 2>/dev/null
     for v in $(echo "$variants" | tr -d "()' " | tr ',' ' '); do
       cp "$work/variants/$v/metrics.csv" "$OUT/$1$2/${v}_metrics.csv" 2>/dev/null
     done ;;

@@ -1,6 +1,10 @@
 """MuJoCo's GL backend is chosen so that `import mujoco` cannot fail for want of libEGL."""
 
 import ctypes
+import json
+import os
+import subprocess
+import sys
 
 import pytest
 
@@ -31,6 +35,54 @@ def test_a_users_choice_is_kept(monkeypatch, chosen):
   monkeypatch.setenv("MUJOCO_GL", chosen)
   monkeypatch.setattr(ctypes, "CDLL", _no_egl)
   assert headless_gl.choose_mujoco_gl() == chosen
+
+
+_RENDER_SCRIPT = """
+import json, sys
+import numpy as np
+from PIL import Image
+from train import headless_gl
+assert headless_gl.choose_mujoco_gl() == "egl"
+from ml_collections import config_dict
+from mjx_tactile import envs
+from train import residual_report
+model = envs.make("PegInsertion").mj_model
+episodes, steps = 2, 6
+qpos = np.tile(model.qpos0, (episodes, steps, 1)).astype(np.float32)
+qpos[:, :, 2] += np.linspace(0.0, 0.03, steps)             # hand_z: the hand rises 3 cm
+qpos[1, :, 0] += 0.02                                      # hand_x: episode 2 is shifted
+mocap_pos = np.tile(model.body_pos[model.body_mocapid >= 0], (episodes, 1, 1))
+mocap_quat = np.tile(model.body_quat[model.body_mocapid >= 0], (episodes, 1, 1))
+cfg = config_dict.create(video=config_dict.create(width=80, height=60, every=2),
+                         env=config_dict.create(ctrl_dt=0.1))
+video = {"variant": "residual_hybrid", "condition": "peg 20 mm", "overrides": {},
+         "traj": (qpos, mocap_pos, mocap_quat)}
+message = residual_report.render_video(video, sys.argv[1], cfg)
+gif = Image.open(sys.argv[1])
+frames = []
+for i in range(gif.n_frames):
+  gif.seek(i)
+  frames.append(np.asarray(gif.convert("RGB"), dtype=np.float32))
+print(json.dumps({"message": message, "n_frames": gif.n_frames, "size": gif.size,
+                  "duration": gif.info["duration"], "std": [float(f.std()) for f in frames],
+                  "step_change": float(np.abs(frames[1] - frames[0]).mean()),
+                  "episode_change": float(np.abs(frames[3] - frames[0]).mean())}))
+"""
+
+
+@pytest.mark.skipif(not headless_gl.egl_available(), reason="libEGL does not load here")
+def test_the_video_renders_the_recorded_states(tmp_path):
+  env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=os.getcwd())
+  path = tmp_path / "episodes.gif"
+  out = subprocess.run([sys.executable, "-c", _RENDER_SCRIPT, str(path)], env=env,
+                       capture_output=True, text=True, timeout=300)
+  assert out.returncode == 0, out.stderr[-2000:]
+  got = json.loads(out.stdout.strip().splitlines()[-1])
+  # 2 episodes x steps 0, 2, 4 (every=2), each frame shown for 0.1 s x 2
+  assert got["n_frames"] == 6 and got["size"] == [80, 60] and got["duration"] == 200
+  assert got["message"] == "video: episodes.gif, 2 episodes of residual_hybrid (peg 20 mm)"
+  assert min(got["std"]) > 1.0                  # a lit scene, not a blank frame
+  assert got["step_change"] > 0.5 and got["episode_change"] > 0.5   # frames follow qpos
 
 
 def test_the_report_says_why_there_is_no_video(monkeypatch):
