@@ -58,6 +58,9 @@ cfg = config_dict.create(video=config_dict.create(width=80, height=60, every=2),
 video = {"variant": "residual_hybrid", "condition": "peg 20 mm", "overrides": {},
          "traj": (qpos, mocap_pos, mocap_quat)}
 message = residual_report.render_video(video, sys.argv[1], cfg)
+if message.startswith("no video"):
+  print(json.dumps({"message": message}))
+  sys.exit(0)
 gif = Image.open(sys.argv[1])
 frames = []
 for i in range(gif.n_frames):
@@ -72,12 +75,15 @@ print(json.dumps({"message": message, "n_frames": gif.n_frames, "size": gif.size
 
 @pytest.mark.skipif(not headless_gl.egl_available(), reason="libEGL does not load here")
 def test_the_video_renders_the_recorded_states(tmp_path):
-  env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=os.getcwd())
+  root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+  env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=root)
   path = tmp_path / "episodes.gif"
   out = subprocess.run([sys.executable, "-c", _RENDER_SCRIPT, str(path)], env=env,
                        capture_output=True, text=True, timeout=300)
   assert out.returncode == 0, out.stderr[-2000:]
   got = json.loads(out.stdout.strip().splitlines()[-1])
+  if got["message"].startswith("no video: rendering is unavailable"):
+    pytest.skip(f"libEGL loads but cannot render here: {got['message']}")
   # 2 episodes x steps 0, 2, 4 (every=2), each frame shown for 0.1 s x 2
   assert got["n_frames"] == 6 and got["size"] == [80, 60] and got["duration"] == 200
   assert got["message"] == "video: episodes.gif, 2 episodes of residual_hybrid (peg 20 mm)"
