@@ -1,11 +1,12 @@
 """`python -m train.residual --config=configs/residual.py` (MimicTouch appendix E in sim).
 
 The defaults are the small CPU run of the README (under 15 minutes on 2 cores):
-16 demonstrations, the prior against one hybrid residual trained for 20,480 env steps,
-32 evaluation episodes per condition, one seen (20 mm) and one unseen (15 mm, 3 deg hole
-tilt) condition. Training uses the 20 mm peg. `get_config("gpu")` is the one-GPU run the targets are
-stated for: 300 demonstrations, every variant, 1000 evaluation episodes per condition,
-the seen and unseen conditions of seed 001's Tables 1 and 3.
+16 demonstrations, the prior against one hybrid residual trained for 12,800 env steps,
+32 evaluation episodes per condition, one seen (20 mm) and one unseen (20 mm, 3 deg hole
+tilt) condition: one peg, so one compiled evaluator serves both. Training uses the 20 mm
+peg. `get_config("gpu")` is the one-GPU run the targets are stated for: 300
+demonstrations, every variant, 1000 evaluation episodes per condition, the seen and
+unseen conditions of seed 001's Tables 1 and 3.
 """
 
 import math
@@ -23,6 +24,8 @@ UNSEEN_25, UNSEEN_10 = {"scene.peg_size": 0.025}, {"scene.peg_size": 0.010}
 UNSEEN_TILT = {"scene.peg_size": 0.015, "randomization.hole_tilt_max": math.radians(3.0)}
 UNSEEN_MISALIGN = {"scene.peg_size": 0.015,
                    "randomization.grasp_misalignment_max": math.radians(10.0)}
+# the CPU default's unseen condition: seed 001's tilt on the training peg
+UNSEEN_TILT_20 = {"scene.peg_size": 0.020, "randomization.hole_tilt_max": math.radians(3.0)}
 
 
 def _encoder_config(gpu: bool) -> config_dict.ConfigDict:
@@ -67,7 +70,7 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
           encoder_config=_encoder_config(gpu),
       ),
       ppo=config_dict.create(
-          num_timesteps=3_000_000 if gpu else 20_480,
+          num_timesteps=3_000_000 if gpu else 12_800,
           num_envs=1024 if gpu else 32,
           batch_size=256 if gpu else 32,
           num_minibatches=8 if gpu else 4,   # env steps per update: batch x unroll x minibatches
@@ -96,7 +99,7 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
           episodes=1000 if gpu else 32,
           batch=1000 if gpu else 32,
           seen=(SEEN_15, SEEN_20) if gpu else (SEEN_20,),
-          unseen=(UNSEEN_25, UNSEEN_10, UNSEEN_TILT, UNSEEN_MISALIGN) if gpu else (UNSEEN_TILT,),
+          unseen=(UNSEEN_25, UNSEEN_10, UNSEEN_TILT, UNSEEN_MISALIGN) if gpu else (UNSEEN_TILT_20,),
       ),
       video=config_dict.create(episodes=2, width=320, height=240, every=2),
   )
