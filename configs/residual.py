@@ -1,6 +1,7 @@
 """`python -m train.residual --config=configs/residual.py` (MimicTouch appendix E in sim).
 
-The defaults are the small CPU run of the README (under 15 minutes on 2 cores):
+The defaults are the small CPU run of the README, meant to take under 15 minutes on 2
+cores (BENCHMARKS.md has what it took):
 16 demonstrations, the prior against one hybrid residual trained for 12,800 env steps,
 32 evaluation episodes per condition, one seen (20 mm) and one unseen (20 mm, 3 deg hole
 tilt) condition: one peg, so one compiled evaluator serves both. Training uses the 20 mm
@@ -25,7 +26,7 @@ UNSEEN_TILT = {"scene.peg_size": 0.015, "randomization.hole_tilt_max": math.radi
 UNSEEN_MISALIGN = {"scene.peg_size": 0.015,
                    "randomization.grasp_misalignment_max": math.radians(10.0)}
 # the CPU default's unseen condition: seed 001's tilt on the training peg
-UNSEEN_TILT_20 = {"scene.peg_size": 0.020, "randomization.hole_tilt_max": math.radians(3.0)}
+UNSEEN_TILT_20 = {**UNSEEN_TILT, **SEEN_20}
 
 
 def _encoder_config(gpu: bool) -> config_dict.ConfigDict:
