@@ -22,6 +22,7 @@ import numpy as np
 from mujoco import mjx
 
 import mjx_tactile
+from mjx_tactile import mjx_internals
 from bench.sim import _device, _timed, start_states
 
 STAGES = (
@@ -101,7 +102,7 @@ def main(argv=None):
   env = mjx_tactile.make("PegInsertion", **{"scene.peg_shape": args.shape,
                                             "scene.tactile_layout": args.layout})
   start, ctrl = start_states(env)[args.start]
-  slots = getattr(mjx.make_data(env.mjx_model)._impl, "ncon", "?")
+  slots = mjx_internals.contact_slots(mjx.make_data(env.mjx_model))
   print(f"device {_device()} | scene {args.shape} {args.layout} | start {args.start} "
         f"({start.ncon} contacts in C) | B={args.batch} | mujoco {mujoco.__version__} "
         f"jax {jax.__version__} | {slots} MJX contact slots")

@@ -7,6 +7,8 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State
 from flax import struct
 
+from core.trees import tree_where
+
 PolicyFn = Callable[[Any, jax.Array], jax.Array]  # (obs, rng) -> action [A]
 
 
@@ -17,11 +19,6 @@ class Trajectory:
   reward: jax.Array     # [T, B]
   done: jax.Array       # [T, B]
   metrics: dict         # each [T, B]
-
-
-def _select(pred: jax.Array, on_true, on_false):
-  return jax.tree.map(lambda a, b: jnp.where(pred.reshape(pred.shape + (1,) * (a.ndim - pred.ndim)), a, b),
-                      on_true, on_false)
 
 
 def make_rollout(env: Env, policy_fn: PolicyFn, batch: int, steps: int):
@@ -41,7 +38,7 @@ def make_rollout(env: Env, policy_fn: PolicyFn, batch: int, steps: int):
       next_state = jax.vmap(env.step)(state, action)
       record = Trajectory(obs=state.obs, action=action, reward=next_state.reward,
                           done=next_state.done, metrics=next_state.metrics)
-      restarted = _select(next_state.done > 0, first, next_state)
+      restarted = tree_where(next_state.done > 0, first, next_state)
       return restarted, record
 
     final, traj = jax.lax.scan(body, first, jax.random.split(rng_policy, steps))

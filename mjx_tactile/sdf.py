@@ -11,12 +11,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 
-_TINY = 1e-20
-
-
-def safe_norm(x: jax.Array, axis: int = -1) -> jax.Array:
-  """Euclidean norm whose gradient is finite (zero) at x = 0."""
-  return jnp.sqrt(jnp.sum(x * x, axis=axis) + _TINY)
+from core.numerics import safe_norm
 
 
 def plane(x: jax.Array, size: jax.Array) -> jax.Array:

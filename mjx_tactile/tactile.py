@@ -30,7 +30,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from mjx_tactile import sdf
+from mjx_tactile import mjx_internals, sdf
 
 
 @struct.dataclass
@@ -194,7 +194,7 @@ class TactileSensors:
 
   def _active_partners(self, data: mjx.Data, layout: _SensorLayout) -> jax.Array:
     """[G] whether each candidate geom is in an active contact with the weld body."""
-    contact = data._impl.contact  # MJX keeps contacts in its implementation struct
+    contact = mjx_internals.contacts(data)
     if not layout.candidates or contact.dist.shape[0] == 0:
       return jnp.zeros((len(layout.candidates),), bool)
     geom = contact.geom

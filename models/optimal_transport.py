@@ -9,7 +9,7 @@ V demonstration steps, F features.
 import jax
 import jax.numpy as jnp
 
-from mjx_tactile.sdf import safe_norm
+from core.numerics import safe_norm
 
 
 def pairwise_cost(x: jax.Array, y: jax.Array) -> jax.Array:

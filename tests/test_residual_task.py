@@ -122,9 +122,9 @@ def test_robot_rate_actions_are_the_retargeted_pose_deltas():
 
 def test_cli_refuses_unknown_keys_listing_the_valid_ones():
   cfg = residual_config.get_config()
-  with pytest.raises(SystemExit, match=r"ppo has keys \[.*'num_envs'"):
+  with pytest.raises(SystemExit, match=r"'ppo.num_env'; valid keys under ppo: .*ppo.num_envs"):
     residual.check_override_keys(["--config.ppo.num_env=3"], cfg)
-  with pytest.raises(SystemExit, match="config has keys"):
+  with pytest.raises(SystemExit, match="unknown config key 'bogus'; valid keys: .*ppo.num_envs"):
     residual.check_override_keys(["--config.bogus=1"], cfg)
   residual.check_override_keys(["--config.ppo.num_envs=8", "--resume"], cfg)
   with pytest.raises(ValueError, match="unknown variant"):

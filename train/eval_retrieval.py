@@ -30,6 +30,7 @@ from ml_collections import config_dict
 from configs import byol_tactile as byol_config_file
 from configs import masked_encoder as masked_config_file
 from mjx_tactile.datasets import episodes as episode_files
+from mjx_tactile.datasets import windows as window_files
 from mjx_tactile.eval_noise import EvalNoise, add_eval_noise
 from models import byol
 from models import masked_trajectory_encoder as mte
@@ -233,7 +234,7 @@ def evaluate_tameso(config, names: list[str], timings: dict) -> dict:
             "masked": f"train the masked encoder (H = {h}, w = ({cfg.model.w_ft}, {cfg.model.w_arm}, "
                       f"{cfg.model.w_grip})) into {cfg.workdir}, then retrieve"}[variant.kind]
     with _stage(timings, f"tameso/{name}", what):
-      stats = trajectory_windows.normaliser(trajectory_windows.load_windows(database_files, h, t.pad))
+      stats = trajectory_windows.normaliser(window_files.load_windows(database_files, h, t.pad))
       db_windows = retrieval_eval.every_step_windows(database, h, t.pad)
       q_windows = retrieval_eval.every_step_windows(queries, h, t.pad)
       db_index, q_index = np.arange(len(db_windows["step"])), np.arange(len(q_windows["step"]))

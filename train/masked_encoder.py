@@ -19,6 +19,7 @@ from flax import struct
 from ml_collections import config_dict
 
 from mjx_tactile.datasets import episodes as episode_files
+from mjx_tactile.datasets import windows as window_files
 from models import masked_trajectory_encoder as mte
 from models import trajectory_windows
 from train import data_parallel
@@ -106,8 +107,8 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
     raise ValueError(f"{config.data_dir}: need at least 2 episodes (train and validation), got {len(files)}")
   train_files, val_files = _split(files, config.train_fraction, config.seed)
   window = config.model.window
-  train = trajectory_windows.load_windows(train_files, window, config.pad)
-  val = trajectory_windows.load_windows(val_files, window, config.pad)
+  train = window_files.load_windows(train_files, window, config.pad)
+  val = window_files.load_windows(val_files, window, config.pad)
   stats = trajectory_windows.normaliser(train)
   n_train = len(train["episode"])
   batch_size = min(config.batch_size, n_train)

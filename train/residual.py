@@ -177,7 +177,7 @@ def train_encoder(cfg, demos, ctrl_dt: float):
   files = episode_files.episode_files(enc.data_dir)
   train_files, _ = masked_encoder._split(files, enc.train_fraction, enc.seed)
   stats = trajectory_windows.normaliser(
-      trajectory_windows.load_windows(train_files, enc.model.window, enc.pad))
+      window_files.load_windows(train_files, enc.model.window, enc.pad))
   return encoder_prior.WindowEncoder(
       params=state.params, mean={k: jnp.asarray(stats[k][0]) for k in encoder_prior.STREAMS},
       std={k: jnp.asarray(stats[k][1]) for k in encoder_prior.STREAMS},

@@ -7,6 +7,8 @@ import os
 
 import numpy as np
 
+from core.files import write_text
+
 # TaMeSo-bot on the real robot: seen 15 / 20 mm = 75% / 80% (Table 1); unseen 25 mm,
 # 10 mm, tilt, misalignment = 80 / 50 / 50 / 50%, mean 57.5% (Table 3)
 SEED_001_REAL = {"seen": 0.775, "unseen": 0.575}
@@ -20,13 +22,6 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
   centre = (p + z * z / (2 * n)) / (1 + z * z / n)
   half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
   return centre - half, centre + half
-
-
-def _atomic_write(path: str, text: str) -> None:
-  tmp = path + ".tmp"
-  with open(tmp, "w") as f:
-    f.write(text)
-  os.replace(tmp, path)
 
 
 def _curves(workdir: str, variants) -> dict:
@@ -193,7 +188,7 @@ def targets(results: list) -> list[str]:
 def write(report: dict, workdir: str, cfg) -> None:
   results = report["results"]
   video = report.pop("video", None)
-  _atomic_write(os.path.join(workdir, "results.json"),
+  write_text(os.path.join(workdir, "results.json"),
                 json.dumps({k: v for k, v in report.items()}, indent=2, default=str))
   curves = _curves(workdir, [r["variant"] for r in report["training"]])
   if curves:
@@ -229,4 +224,4 @@ def write(report: dict, workdir: str, cfg) -> None:
   if curves:
     lines.append("![learning curves](learning_curves.png)")
   lines += ["![success by condition](success_by_condition.png)", "", video_line, ""]
-  _atomic_write(os.path.join(workdir, "report.md"), "\n".join(lines))
+  write_text(os.path.join(workdir, "report.md"), "\n".join(lines))

@@ -12,23 +12,15 @@ import orbax.checkpoint as ocp
 from ml_collections import config_dict
 from tqdm import tqdm
 
-
-def _flatten(d: dict, prefix: str = "") -> dict:
-  out = {}
-  for k, v in d.items():
-    if isinstance(v, dict):
-      out.update(_flatten(v, f"{prefix}{k}."))
-    else:
-      out[f"{prefix}{k}"] = v
-  return out
+from core import dotted, files
 
 
 def config_mismatches(saved: dict, config: config_dict.ConfigDict, fixed: tuple[str, ...],
                       saved_label: str = "checkpoint") -> list[str]:
   """'key: <saved_label> A, config B' for each dotted key under a `fixed` prefix whose
   value in `saved` (a config.json) differs from `config`'s."""
-  old = _flatten(saved)
-  new = _flatten(json.loads(json.dumps(config.to_dict(), default=list)))
+  old = dotted.flatten(saved)
+  new = dotted.flatten(json.loads(json.dumps(config.to_dict(), default=list)))
   return [f"{k}: {saved_label} {old.get(k)!r}, config {new.get(k)!r}" for k in sorted(set(old) | set(new))
           if any(k == p or k.startswith(p + ".") for p in fixed) and old.get(k) != new.get(k)]
 
@@ -47,10 +39,8 @@ class RunDirectory:
     self.workdir = os.path.abspath(workdir)
     os.makedirs(self.workdir, exist_ok=True)
     self._check_resume(config, fixed)
-    tmp = os.path.join(self.workdir, "config.json.tmp")
-    with open(tmp, "w") as f:
-      json.dump(config.to_dict(), f, indent=2, default=list)
-    os.replace(tmp, os.path.join(self.workdir, "config.json"))
+    files.write_json(os.path.join(self.workdir, "config.json"), config.to_dict(), indent=2,
+                     default=list)
     self.manager = ocp.CheckpointManager(
         os.path.join(self.workdir, "checkpoints"),
         options=ocp.CheckpointManagerOptions(max_to_keep=keep, create=True))
@@ -132,10 +122,7 @@ class RunDirectory:
     return state, loss
 
   def write_json(self, name: str, content: dict) -> None:
-    tmp = os.path.join(self.workdir, name + ".tmp")
-    with open(tmp, "w") as f:
-      json.dump(content, f, indent=2)
-    os.replace(tmp, os.path.join(self.workdir, name))
+    files.write_json(os.path.join(self.workdir, name), content, indent=2)
 
   def close(self) -> None:
     self.manager.wait_until_finished()

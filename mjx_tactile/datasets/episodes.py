@@ -19,11 +19,12 @@ or pads an episode.
 
 import json
 import os
-import tempfile
 from typing import Any
 
 import h5py
 import numpy as np
+
+from core.files import atomic_path, write_json
 
 REQUIRED = ("observations/qpos", "observations/ee_pose", "observations/gripper_pose",
             "observations/ft", "action", "phase")
@@ -41,28 +42,18 @@ def write_episode(path: str, episode: dict[str, Any], attrs: dict[str, Any]) -> 
   missing = [k for k in REQUIRED_ATTRS if k not in attrs]
   if missing:
     raise EpisodeError(f"{path}: missing attributes {missing}")
-  directory = os.path.dirname(os.path.abspath(path))
-  os.makedirs(directory, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(suffix=".hdf5.tmp", dir=directory)
-  os.close(fd)
-  try:
-    with h5py.File(tmp, "w") as f:
-      for key, value in episode.items():
-        if isinstance(value, dict):
-          group = f.require_group(key)
-          for sub, array in value.items():
-            ds = group.create_dataset(sub, data=np.asarray(array), compression="gzip")
-            if key == "observations/tactile":
-              ds.attrs["channels"] = list(TACTILE_CHANNELS)
-        else:
-          f.create_dataset(key, data=np.asarray(value), compression="gzip")
-      for key, value in attrs.items():
-        f.attrs[key] = json.dumps(value) if isinstance(value, (dict, list)) else value
-    os.replace(tmp, path)
-  except BaseException:
-    if os.path.exists(tmp):
-      os.remove(tmp)
-    raise
+  with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+    for key, value in episode.items():
+      if isinstance(value, dict):
+        group = f.require_group(key)
+        for sub, array in value.items():
+          ds = group.create_dataset(sub, data=np.asarray(array), compression="gzip")
+          if key == "observations/tactile":
+            ds.attrs["channels"] = list(TACTILE_CHANNELS)
+      else:
+        f.create_dataset(key, data=np.asarray(value), compression="gzip")
+    for key, value in attrs.items():
+      f.attrs[key] = json.dumps(value) if isinstance(value, (dict, list)) else value
 
 
 def _collect(f: h5py.File) -> dict[str, np.ndarray]:
@@ -157,10 +148,7 @@ def write_index(directory: str, layouts: dict[str, Any]) -> dict[str, Any]:
   index = {"episodes": episodes, "num_episodes": len(episodes),
            "total_steps": int(sum(e["length"] for e in episodes)),
            "layouts": layouts, "stats": stats}
-  tmp = os.path.join(directory, "metadata.json.tmp")
-  with open(tmp, "w") as f:
-    json.dump(index, f)
-  os.replace(tmp, os.path.join(directory, "metadata.json"))
+  write_json(os.path.join(directory, "metadata.json"), index)
   return index
 
 

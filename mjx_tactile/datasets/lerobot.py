@@ -16,6 +16,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from core.files import atomic_path, write_json
 from mjx_tactile.datasets import episodes as episode_files
 
 TASK = "insert the peg into the hole"
@@ -39,10 +40,8 @@ def _features_of(arrays: dict) -> dict[str, str]:
 
 
 def _write_parquet(table: pa.Table, path: str) -> None:
-  os.makedirs(os.path.dirname(path), exist_ok=True)
-  tmp = path + ".tmp"
-  pq.write_table(table, tmp)
-  os.replace(tmp, path)
+  with atomic_path(path) as tmp:
+    pq.write_table(table, tmp)
 
 
 def export(dataset_dir: str, out: str) -> dict:
@@ -111,8 +110,5 @@ def export(dataset_dir: str, out: str) -> dict:
       "video_path": None, "splits": {"train": f"0:{len(files)}"}, "features": info_features,
   }
   for name, content in (("info.json", info), ("stats.json", stats)):
-    path = os.path.join(out, "meta", name)
-    with open(path + ".tmp", "w") as f:
-      json.dump(content, f, indent=2)
-    os.replace(path + ".tmp", path)
+    write_json(os.path.join(out, "meta", name), content, indent=2)
   return info

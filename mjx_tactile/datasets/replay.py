@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from core.trees import tree_where
 from mjx_tactile import embodiment as embodiments
 from mjx_tactile import envs
 from mjx_tactile.datasets import processing
@@ -56,7 +57,7 @@ def make_replay(env, steps: int):
     def body(carry, action):
       state, done = carry
       nxt = env.step(state, action)
-      state = jax.tree.map(lambda a, b: jnp.where(done, b, a), nxt, state)
+      state = tree_where(done, state, nxt)
       return (state, done | (nxt.done > 0)), None
 
     (final, _), _ = jax.lax.scan(body, (state, jnp.zeros((), bool)), actions)

@@ -8,6 +8,8 @@ own, resampled onto the same grid: the embodiment gap stays in the memory, as it
 a real robot.
 """
 
+import os
+
 import numpy as np
 from flax import struct
 
@@ -112,3 +114,23 @@ def load_robot_rate(directory: str, ctrl_dt: float, action_scale: float, robot_n
                         audio=stack("audio") if has_audio else None, action=action,
                         hole_pos=np.stack(hole).astype(np.float32), length=length,
                         success=np.array(success))
+
+
+def write_robot_rate_dataset(demos: RobotRateDemos, directory: str, fps: float) -> list[str]:
+  """One episode file per demonstration, in the layout `train.masked_encoder` reads."""
+  paths = []
+  for d, n in enumerate(demos.length):
+    tactile = {p: np.concatenate([np.zeros(demos.tactile[d, :n, i, :, :1].shape),
+                                  demos.tactile[d, :n, i]], axis=-1)
+               for i, p in enumerate(PADS)}
+    episode = {"observations/qpos": np.zeros((n, 1)),
+               "observations/ee_pose": np.concatenate([demos.hand_rel[d, :n], demos.hand_quat[d, :n]], -1),
+               "observations/gripper_pose": demos.gripper_rel[d, :n],
+               "observations/ft": demos.ft[d, :n], "observations/tactile": tactile,
+               "action": demos.action[d, :n], "phase": np.zeros(n, np.int32)}
+    attrs = {"scene": "PegInsertion", "config": {"note": "robot-rate, retargeted, hole-relative"},
+             "embodiment": "demonstrator", "seed": 0, "success": bool(demos.success[d]), "fps": fps}
+    path = os.path.join(directory, f"episode_{d:05d}.hdf5")
+    episode_files.write_episode(path, episode, attrs)
+    paths.append(path)
+  return paths

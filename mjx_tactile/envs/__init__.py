@@ -4,6 +4,7 @@ from typing import Any, Callable
 
 from ml_collections import config_dict
 
+from core import dotted
 from mjx_tactile.envs import peg_insertion
 
 _ENVS: dict[str, tuple[type, Callable[[], config_dict.ConfigDict]]] = {
@@ -15,32 +16,13 @@ def registered() -> tuple[str, ...]:
   return tuple(_ENVS)
 
 
-def _leaf_keys(cfg: config_dict.ConfigDict, prefix: str = "") -> list[str]:
-  keys = []
-  for key, value in cfg.items():
-    if isinstance(value, config_dict.ConfigDict):
-      keys += _leaf_keys(value, f"{prefix}{key}.")
-    else:
-      keys.append(f"{prefix}{key}")
-  return keys
-
-
 def apply_overrides(cfg: config_dict.ConfigDict, overrides: dict[str, Any]) -> config_dict.ConfigDict:
   """A copy of `cfg` with `overrides` applied; keys are dotted paths (`scene.peg_size`) or
   nested dicts. An unknown key raises ValueError listing the valid keys."""
   cfg = config_dict.ConfigDict(cfg.to_dict())
-  flat = {}
-  def flatten(d, prefix=""):
-    for k, v in d.items():
-      if isinstance(v, dict):
-        flatten(v, f"{prefix}{k}.")
-      else:
-        flat[f"{prefix}{k}"] = v
-  flatten(overrides)
-  valid = _leaf_keys(cfg)
+  flat = dotted.flatten(overrides)
+  dotted.check_known(flat, cfg)
   for key, value in flat.items():
-    if key not in valid:
-      raise ValueError(f"unknown config key {key!r}; valid keys: {', '.join(valid)}")
     *parents, leaf = key.split(".")
     node = cfg
     for p in parents:

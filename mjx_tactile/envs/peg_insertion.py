@@ -17,7 +17,8 @@ from brax.envs.base import Env, State
 from ml_collections import config_dict
 from mujoco import mjx
 
-from mjx_tactile import audio, tactile
+from core.trees import tree_where
+from mjx_tactile import audio, mjx_internals, tactile
 from mjx_tactile.scenes import peg_insertion as scene
 
 
@@ -126,7 +127,7 @@ class PegInsertion(Env):
     """Contact slots between peg and hole geoms, and their pyramid efc rows [K, 4]."""
     m = self._mj_model
     data = mjx.make_data(self._mjx_model)
-    contact = data._impl.contact  # MJX keeps contacts in its implementation struct
+    contact = mjx_internals.contacts(data)
     hole_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "hole")
     peg_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "peg")
     bodies = m.geom_bodyid[np.asarray(contact.geom)]
@@ -266,7 +267,7 @@ class PegInsertion(Env):
     """Total normal contact force between peg and hole (pyramid rows summed), N."""
     if len(self._hole_slots) == 0:
       return jnp.zeros(())
-    return jnp.sum(data._impl.efc_force[self._hole_efc])
+    return jnp.sum(mjx_internals.efc_force(data)[self._hole_efc])
 
   def _blown_up(self, data: mjx.Data) -> jax.Array:
     finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
@@ -280,7 +281,7 @@ class PegInsertion(Env):
         qacc_warmstart=jnp.zeros_like(data.qacc_warmstart), ctrl=info["init_ctrl"],
         act=jnp.zeros_like(data.act))
     clean = mjx.forward(self._mjx_model, clean)
-    return jax.tree.map(lambda a, b: jnp.where(blowup, a, b), clean, data)
+    return tree_where(blowup, clean, data)
 
   def tip_in_hole_frame(self, state: State) -> jax.Array:
     """[3] peg tip in the hole frame of `state`; z < 0 is below the hole surface, m."""

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State, Wrapper
 from ml_collections import config_dict
 
-from mjx_tactile.sdf import safe_norm
+from core.numerics import safe_norm
 from models import optimal_transport
 
 REWARD_SCHEMES = ("task", "expert", "hybrid")

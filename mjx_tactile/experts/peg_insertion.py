@@ -16,6 +16,8 @@ from brax.envs.base import Env, State
 from flax import struct
 from ml_collections import config_dict
 
+from core.trees import tree_where
+
 
 class Phase(enum.IntEnum):
   APPROACH = 0
@@ -197,9 +199,8 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int):
       action = jnp.concatenate([jnp.clip(delta / scale, -1.0, 1.0), jnp.zeros(3)])
       stepped = env.step(state, action)
       record = ({**state.obs, "qpos": state.pipeline_state.qpos}, action, expert.phase, ~finished)
-      keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(finished, b, a), new, old)
-      state = keep(stepped, state)
-      expert = keep(next_expert, expert)
+      state = tree_where(finished, state, stepped)
+      expert = tree_where(finished, expert, next_expert)
       # after success the expert keeps pushing for hold_time, as a person stops only once
       # the peg is felt home; a blow-up ends the episode at once
       succeeded = succeeded | (~finished & (stepped.metrics["success"] > 0))
