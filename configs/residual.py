@@ -15,7 +15,7 @@ import math
 from ml_collections import config_dict
 
 from configs import masked_encoder as masked_encoder_config
-from mjx_tactile.envs import residual_task
+from mjx_tactile.envs import residual_insertion
 
 # Seed 001: seen = 15 and 20 mm pegs with the 3-10 mm hole offset (Table 1); unseen =
 # 25 mm, 10 mm, and a 15 mm peg with a 3 deg hole tilt or a 10 deg grasp misalignment
@@ -61,7 +61,7 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
       # substeps), at most 4 mm per step, 8 s episodes
       env=config_dict.create(ctrl_dt=0.1, episode_length=80, timestep=0.005, action_scale=0.004,
                              audio=False),
-      task=residual_task.default_config(),
+      task=residual_insertion.default_config(),
       prior=config_dict.create(
           mode="vinn", k=5,             # or mode="random_of_k", k=3 (TaMeSo-bot)
           # "none": raw tared taxels and F/T; "masked_trajectory": TaMeSo-bot's encoder over

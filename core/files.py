@@ -38,3 +38,8 @@ def write_json(path: str, content: Any, **kwargs) -> None:
   with atomic_path(path) as tmp:
     with open(tmp, "w") as f:
       json.dump(content, f, **kwargs)
+
+
+def read_json(path: str) -> Any:
+  with open(path) as f:
+    return json.load(f)

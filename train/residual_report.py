@@ -8,20 +8,12 @@ import os
 import numpy as np
 
 from core.files import write_text
+from mjx_tactile.evaluation import wilson_interval
+from tasks.residual_insertion import Variant
 
 # TaMeSo-bot on the real robot: seen 15 / 20 mm = 75% / 80% (Table 1); unseen 25 mm,
 # 10 mm, tilt, misalignment = 80 / 50 / 50 / 50%, mean 57.5% (Table 3)
 SEED_001_REAL = {"seen": 0.775, "unseen": 0.575}
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-  """95% Wilson score interval of a rate of `successes` in `n`."""
-  if n == 0:
-    return float("nan"), float("nan")
-  p = successes / n
-  centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-  half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-  return centre - half, centre + half
 
 
 def _curves(workdir: str, variants) -> dict:
@@ -146,10 +138,9 @@ def ordering_sentences(results: list) -> list[str]:
   out = []
   by = {(r["variant"], r["split"], r["condition"]): r for r in results}
   for (variant, split, condition), r in by.items():
-    if not variant.startswith("residual"):
+    if Variant.parse(variant).kind != "residual":
       continue
-    # residual_hybrid_A -> prior_A; a T residual has no prior_<suffix> and gets `prior`
-    name = f"prior_{variant.rsplit('_', 1)[-1]}"
+    name = Variant.parse(variant).prior_name   # else the T prior, named either way
     if (name, split, condition) not in by:
       name = "prior"
     prior = by.get((name, split, condition))

@@ -5,12 +5,11 @@ import csv
 import json
 import math
 import os
-import time
 
+import jax
 import numpy as np
 import orbax.checkpoint as ocp
 from ml_collections import config_dict
-from tqdm import tqdm
 
 from core import dotted, files
 
@@ -30,17 +29,40 @@ def finite_or_none(x) -> float | None:
   return float(x) if math.isfinite(float(x)) else None
 
 
+def claim(workdir: str, config: config_dict.ConfigDict, fixed: tuple[str, ...],
+          saved_label: str = "checkpoint") -> None:
+  """Make `workdir` the directory of a run of `config`: refuse (ValueError, naming every
+  differing key) one whose config.json differs under the `fixed` keys, then write
+  config.json."""
+  os.makedirs(workdir, exist_ok=True)
+  path = os.path.join(workdir, "config.json")
+  if os.path.exists(path):
+    diffs = config_mismatches(files.read_json(path), config, fixed, saved_label)
+    if diffs:
+      raise ValueError(f"{workdir} holds a run of another config: " + "; ".join(diffs))
+  files.write_json(path, config.to_dict(), indent=2, default=list)
+
+
+def restore_latest(directory: str, like) -> tuple[object, int | None]:
+  """(the latest orbax checkpoint in `directory` restored into the structure of `like`,
+  its step), or (`like`, None) where there is none."""
+  if not os.path.isdir(directory):
+    return like, None
+  manager = ocp.CheckpointManager(os.path.abspath(directory))
+  step = manager.latest_step()
+  if step is None:
+    return like, None
+  return manager.restore(step, args=ocp.args.StandardRestore(like)), int(step)
+
+
 class RunDirectory:
   """`workdir` of one run. `fixed` names the config keys (dotted prefixes) that must match
   a checkpoint's for it to be resumed, e.g. ("model", "batch_size")."""
 
   def __init__(self, workdir: str, config: config_dict.ConfigDict, fixed: tuple[str, ...],
-               keep: int, columns: tuple[str, ...]):
+               keep: int, columns: tuple[str, ...], step_column: str = "step"):
     self.workdir = os.path.abspath(workdir)
-    os.makedirs(self.workdir, exist_ok=True)
-    self._check_resume(config, fixed)
-    files.write_json(os.path.join(self.workdir, "config.json"), config.to_dict(), indent=2,
-                     default=list)
+    claim(self.workdir, config, fixed)
     self.manager = ocp.CheckpointManager(
         os.path.join(self.workdir, "checkpoints"),
         options=ocp.CheckpointManagerOptions(max_to_keep=keep, create=True))
@@ -52,16 +74,7 @@ class RunDirectory:
     self._csv = csv.writer(self._csv_file)
     self._columns = columns
     if new:
-      self._csv.writerow(("step",) + columns)
-
-  def _check_resume(self, config, fixed):
-    path = os.path.join(self.workdir, "config.json")
-    if not os.path.exists(path):
-      return
-    with open(path) as f:
-      diffs = config_mismatches(json.load(f), config, fixed)
-    if diffs:
-      raise ValueError(f"{self.workdir} holds a checkpoint of another config: " + "; ".join(diffs))
+      self._csv.writerow((step_column,) + columns)
 
   def restore_or(self, state):
     """The latest checkpoint restored into the structure of `state`, or `state` itself."""
@@ -77,49 +90,34 @@ class RunDirectory:
       raise FloatingPointError(f"loss became {loss} at step {step}; the last good checkpoint "
                                f"(step {self.manager.latest_step()}) is kept in {self.workdir}")
 
-  def save(self, step: int, state) -> None:
-    self.manager.save(step, args=ocp.args.StandardSave(state))
+  def latest_step(self) -> int | None:
+    return self.manager.latest_step()
 
-  def log(self, step: int, **scalars) -> None:
+  def save(self, step: int, state) -> None:
+    """Checkpoint `state` at `step`; a state holding NaN or inf is refused
+    (FloatingPointError), keeping the last good checkpoint."""
+    if not all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(state)
+               if np.issubdtype(np.asarray(x).dtype, np.inexact)):
+      raise FloatingPointError(
+          f"the state became non-finite at step {step}; the last good checkpoint (step "
+          f"{self.manager.latest_step()}) is kept in {self.workdir}")
+    self.manager.save(step, args=ocp.args.StandardSave(state), force=True)
+    self.manager.wait_until_finished()
+
+  def log_tensorboard(self, step: int, scalars: dict) -> None:
+    """`scalars` to TensorBoard under their own names."""
     for k, v in scalars.items():
-      if v != "":
+      self._tb.add_scalar(k, float(v), step)
+
+  def log(self, step: int, tensorboard: bool = True, **scalars) -> None:
+    """A metrics.csv row of `scalars` ("" for none), and with `tensorboard` each of them
+    as a TensorBoard scalar (the first "_" of its name becomes "/": train_loss ->
+    train/loss)."""
+    for k, v in scalars.items():
+      if v != "" and tensorboard:
         self._tb.add_scalar(k.replace("_", "/", 1), float(v), step)
     self._csv.writerow([step] + [scalars.get(c, "") for c in self._columns])
     self._csv_file.flush()
-
-  def train_epochs(self, state, train_step, batch_of, *, num_samples: int, batch_size: int,
-                   total_steps: int, config: config_dict.ConfigDict, desc: str,
-                   progress: bool = True, extra_scalars=lambda state, done: {},
-                   started: float | None = None):
-    """Runs `train_step(state, batch_of(indices)) -> (state, loss)` from `state.step` to
-    `total_steps` over epochs of a fresh permutation each (seeded by `config.seed` and the
-    epoch, so a resumed run sees the batches it would have seen), logging every
-    `config.log_every` steps (plus `extra_scalars(state, done)`), checkpointing every
-    `config.checkpoint_every` and at the end, stopping on a non-finite loss. Returns
-    (state, last loss). The logged `seconds` count from `started` (a perf_counter time;
-    default now)."""
-    steps_per_epoch = num_samples // batch_size
-    t0 = time.perf_counter() if started is None else started
-    bar = tqdm(total=total_steps, initial=int(state.step), desc=desc, unit="step",
-               disable=not progress)
-    loss = float("nan")
-    order_epoch, order = None, None
-    for step in range(int(state.step), total_steps):
-      epoch, i = divmod(step, steps_per_epoch)
-      if epoch != order_epoch:
-        order_epoch, order = epoch, np.random.default_rng([config.seed, epoch]).permutation(num_samples)
-      state, loss = train_step(state, batch_of(order[i * batch_size:(i + 1) * batch_size]))
-      self.check_finite(float(loss), step)
-      done = step + 1
-      if done % config.log_every == 0 or done == total_steps:
-        self.log(done, epoch=epoch, train_loss=float(loss), seconds=time.perf_counter() - t0,
-                 **extra_scalars(state, done))
-        bar.set_postfix(loss=f"{float(loss):.4f}")
-      if done % config.checkpoint_every == 0 or done == total_steps:
-        self.save(done, state)
-      bar.update(1)
-    bar.close()
-    return state, loss
 
   def write_json(self, name: str, content: dict) -> None:
     files.write_json(os.path.join(self.workdir, name), content, indent=2)

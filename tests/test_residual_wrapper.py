@@ -7,7 +7,7 @@ import pytest
 
 from brax.envs.base import Env, State
 
-from mjx_tactile.envs.residual import ResidualWrapper
+from mjx_tactile.envs.residual_wrapper import ResidualWrapper
 
 
 def _prior(state):

@@ -1,6 +1,6 @@
-"""The residual-RL insertion task (MimicTouch appendix E, in simulation).
+"""The residual-RL insertion task env (MimicTouch appendix E, in simulation).
 
-  PegInsertion (robot) -> TaskContext -> ResidualWrapper(prior) -> ResidualInsertion
+  PegInsertion (robot) -> TaskContext -> ResidualWrapper(prior_fn) -> ResidualInsertion
 
 `TaskContext` adds what a real cell knows: a hole-position estimate with a few mm of
 error (a human, and the expert, know roughly where the hole is), F/T, taxel and
@@ -9,8 +9,15 @@ pad-shear tares taken at reset, and a short history of observations and executed
 both), the safety limit (penalise and terminate above `force_limit` on the pads or at the
 wrist), and a flat observation vector for brax's MLP networks.
 
+The prior and the trajectory-alignment reward are functions passed in (`stack`), so this
+module knows no model: `tasks.residual_insertion` joins it with the retrieval prior, the
+window encoder and optimal transport.
+
 Shapes: P pads, N taxels per pad, H history steps, D demonstrations, T demo steps.
 """
+
+import functools
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -18,7 +25,10 @@ from brax.envs.base import Env, State, Wrapper
 from ml_collections import config_dict
 
 from core.numerics import safe_norm
-from models import optimal_transport
+from mjx_tactile.envs.residual_wrapper import PriorFn, ResidualWrapper
+
+# (agent features [W, F] oldest first, valid [W], demonstration segment [V, F]) -> reward []
+AlignmentReward = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 
 REWARD_SCHEMES = ("task", "expert", "hybrid")
 MODALITIES = ("none", "T", "A", "T+A")
@@ -149,6 +159,21 @@ def hand_relative(obs: dict, info: dict) -> jax.Array:
   return obs["ee_pose"][:3] - info["hole_estimate"]
 
 
+def encoder_window(history: dict, info: dict, window: int, pad: int) -> dict:
+  """The window ending now from a TaskContext history (stream -> [1, H, ...]). A history
+  frame holds an observation and the action that led to it; a window pairs each
+  observation with the action taken after it, so actions shift by one and the current
+  one (unknown yet, and masked by the encoder) is zero."""
+  h = jax.tree.map(lambda x: x[-window:], history)
+  hole = info["hole_estimate"]
+  action = jnp.concatenate([h["action"][1:], jnp.zeros((1, 6))], axis=0)
+  out = {"taxels": h["tactile"][:, pad] - info["tactile_rest"][pad], "action": action,
+         "ft": h["ft"] - info["ft_rest"],
+         "arm": jnp.concatenate([h["ee_pose"][:, :3] - hole, h["ee_pose"][:, 3:]], -1),
+         "gripper": jnp.concatenate([h["gripper_pose"][:, :3] - hole, h["gripper_pose"][:, 3:]], -1)}
+  return jax.tree.map(lambda x: x[None], out)
+
+
 def ot_features(hand_rel: jax.Array, tactile: jax.Array, tactile_rest: jax.Array) -> jax.Array:
   """[..., 5] features the expert-aligned reward compares: hand position relative to the
   hole (cm) and each pad's normal-force change (per 10 N)."""
@@ -160,10 +185,13 @@ class ResidualInsertion(Wrapper):
   """Reward, safety and the flat observation over a ResidualWrapper'd TaskContext.
 
   `demos`: the expert-aligned reward's reference, from `retarget.load_robot_rate`:
-  hand_rel [D, T, 3], tactile [D, T, P, N, 3], hole_pos [D, 3].
+  hand_rel [D, T, 3], tactile [D, T, P, N, 3], hole_pos [D, 3]. `alignment_reward` scores
+  the newest step of the agent's window against a demonstration segment (optimal
+  transport in `tasks.residual_insertion`).
   """
 
-  def __init__(self, env: Env, base, cfg: config_dict.ConfigDict, demos=None):
+  def __init__(self, env: Env, base, cfg: config_dict.ConfigDict, demos=None,
+               alignment_reward: AlignmentReward | None = None):
     validate(cfg)
     super().__init__(env)
     self._base = base     # the PegInsertion at the bottom of the stack
@@ -172,25 +200,20 @@ class ResidualInsertion(Wrapper):
     self._episode_length = episode_length
     self._goal = jnp.array([0.0, 0.0, -base.config.success_depth])
     if cfg.reward.scheme != "task":
-      if demos is None:
-        raise ValueError(f"reward.scheme {cfg.reward.scheme!r} needs demonstrations")
+      if demos is None or alignment_reward is None:
+        raise ValueError(f"reward.scheme {cfg.reward.scheme!r} needs demonstrations and an "
+                         "alignment reward")
+      self._alignment_reward = alignment_reward
       rest = demos.tactile[:, :1, :, :, 0].sum(-1)                     # [D, 1, P]
       feats = ot_features(jnp.asarray(demos.hand_rel), jnp.asarray(demos.tactile), rest)
       self._demo_features = feats                                      # [D, T, 5]
       self._demo_hole = jnp.asarray(demos.hole_pos[:, :2])
       self._ot_demos = min(cfg.reward.ot_demos, int(feats.shape[0]))
 
-  @property
+  @functools.cached_property
   def observation_size(self) -> int:
-    return int(self._flat(self._dummy_obs(), self._dummy_info()).shape[0])
-
-  def _dummy_obs(self):
-    return {k: jnp.zeros(v) for k, v in self._base.observation_size.items()}
-
-  def _dummy_info(self):
-    return {"hole_estimate": jnp.zeros(3), "ft_rest": jnp.zeros(6),
-            "prior_action": jnp.zeros(6), "prior_distance": jnp.zeros(()),
-            "step_count": jnp.zeros((), jnp.int32)}
+    obs = jax.eval_shape(lambda rng: self.reset(rng).obs, jax.ShapeDtypeStruct((2,), jnp.uint32))
+    return int(obs.shape[0])
 
   def _flat(self, obs: dict, info: dict) -> jax.Array:
     cfg = self._cfg
@@ -231,8 +254,7 @@ class ResidualInsertion(Wrapper):
     idx = jnp.clip(t - w + 1 + jnp.arange(w), 0, horizon - 1)
 
     def one(d):
-      return optimal_transport.ot_step_reward(feats, valid, self._demo_features[d, idx],
-                                              r.ot_epsilon, r.ot_iterations)
+      return self._alignment_reward(feats, valid, self._demo_features[d, idx])
     reward = jnp.max(jax.vmap(one)(state.info["demo_index"]))
     if not r.charge_stopped_steps:
       return reward
@@ -287,41 +309,23 @@ class ResidualInsertion(Wrapper):
                        metrics=metrics)
 
 
-def build(base, cfg: config_dict.ConfigDict, prior=None, demos=None, alpha: float | None = None,
-          prior_gain: float = 1.0, encoder=None) -> ResidualInsertion:
-  """The full task stack over `base` (a PegInsertion). `prior` is a
-  `models.retrieval_prior.RetrievalPrior`; with None (or prior_gain 0) there is no prior
-  and the policy acts alone (alpha defaults to 1 then). `encoder`, a
-  `models.encoder_prior.WindowEncoder`, embeds the history window for a prior whose
-  memory has an "encoder" input."""
-  from mjx_tactile.envs.residual import ResidualWrapper
-  from models import encoder_prior, retrieval_prior
-
+def stack(base, cfg: config_dict.ConfigDict, prior_fn: PriorFn | None = None, demos=None,
+          alignment_reward: AlignmentReward | None = None, alpha: float | None = None,
+          prior_gain: float = 1.0) -> ResidualInsertion:
+  """The task stack over `base` (a PegInsertion). `prior_fn(state) -> (action [6],
+  distance [])` is evaluated on the TaskContext state (its `info` holds the hole estimate,
+  tares and history); with None (or prior_gain 0) there is no prior and the policy acts
+  alone (alpha defaults to 1 then)."""
   validate(cfg)
-  if prior is not None and "encoder" in prior.names:
-    if encoder is None:
-      raise ValueError("the prior's memory holds encoder features: pass its WindowEncoder")
-    if encoder.window > cfg.history:
-      raise ValueError(f"history ({cfg.history}) must be >= the encoder window ({encoder.window})")
   if cfg.modality in ("A", "T+A") and not base.config.audio:
     raise ValueError(f"modality {cfg.modality!r} needs the env's audio: set env audio=True")
   context = TaskContext(base, cfg)
-  if prior is None:
+  if prior_fn is None:
     prior_gain = 0.0
 
     def prior_fn(state):
       return jnp.zeros(6), jnp.zeros(())
-  else:
-    def prior_fn(state):
-      obs, info = state.obs, state.info
-      query = retrieval_prior.query_inputs(hand_relative(obs, info), obs["tactile"] - info["tactile_rest"],
-                                           obs["ft"] - info["ft_rest"], obs.get("audio"))
-      if encoder is not None:
-        window = encoder_prior.query_window(info["history"], info, encoder.window, encoder.pad)
-        query["encoder"] = encoder.encode(window)[0]
-      return prior.act(query, jax.random.fold_in(info["rng"], info["step_count"]))
-
   if alpha is None:
     alpha = cfg.alpha if prior_gain else 1.0
   residual = ResidualWrapper(context, prior_fn, alpha=alpha, prior_gain=prior_gain)
-  return ResidualInsertion(residual, base, cfg, demos)
+  return ResidualInsertion(residual, base, cfg, demos, alignment_reward)

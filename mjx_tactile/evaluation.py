@@ -1,0 +1,113 @@
+"""Batched closed-loop evaluation of any policy in any env: one jitted program runs E
+episodes (vmap) of a fixed length (lax.scan) and returns per-episode metrics, with
+success rates summarised by Wilson intervals. Every job's evaluation goes through it.
+
+An episode ends at its first `done`; the state is frozen from then on, so the metrics
+count only the live steps. Shapes: E episodes, T steps.
+"""
+
+import math
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from core.trees import tree_where
+
+# (policy params, observation) -> action
+PolicyFn = Callable[[Any, jax.Array], jax.Array]
+
+
+def make_evaluator(reset_fn: Callable, step_fn: Callable, policy_fn: PolicyFn,
+                   episode_length: int, ctrl_dt: float, peak: Sequence[str] = ("force",),
+                   flags: Sequence[str] = ("safety_stop", "blowup"), record: int = 0,
+                   record_fn: Callable | None = None):
+  """A jitted `(policy_params, reset_args, keys [E]) -> per-episode metrics [E]`.
+
+  `reset_fn(key, reset_args) -> State` starts an episode (`reset_args` is any pytree,
+  shared by the episodes: per-episode gains, runtime randomization, ...); `step_fn(state,
+  action) -> State`. Metrics: `success` (the env's `metrics["success"]` was ever > 0 while
+  live) and `time_to_insert` (s to the first success, nan if never), the largest value of
+  each `peak` metric, and whether each `flags` metric was ever > 0. With `record` > 0 it
+  also returns `record_fn(state)` stacked over time [record, T, ...] and
+  `record_fn(first state)` [record, ...] of the first `record` episodes.
+  """
+  def one(params, reset_args, key):
+    state = reset_fn(key, reset_args)
+
+    def body(carry, _):
+      state, done, t_success, peaks, flagged = carry
+      nxt = step_fn(state, policy_fn(params, state.obs))
+      live = ~done
+      step = state.info["step_count"] + 1
+      success = live & (nxt.metrics["success"] > 0)
+      t_success = jnp.where(success & ~jnp.isfinite(t_success), step * ctrl_dt, t_success)
+      peaks = {k: jnp.where(live, jnp.maximum(v, nxt.metrics[k]), v) for k, v in peaks.items()}
+      flagged = {k: v | (live & (nxt.metrics[k] > 0)) for k, v in flagged.items()}
+      done = done | (nxt.done > 0)
+      keep = tree_where(done & ~live, state, nxt)
+      return (keep, done, t_success, peaks, flagged), (record_fn(keep) if record else None)
+
+    init = (state, jnp.zeros((), bool), jnp.full((), jnp.nan),
+            {k: jnp.zeros(()) for k in peak}, {k: jnp.zeros((), bool) for k in flags})
+    (_, _, t_success, peaks, flagged), recorded = jax.lax.scan(
+        body, init, None, length=episode_length)
+    out = {"success": jnp.isfinite(t_success), "time_to_insert": t_success}
+    out.update({f"peak_{k}": v for k, v in peaks.items()})
+    out.update(flagged)
+    return out, ((recorded, record_fn(state)) if record else None)
+
+  def run(params, reset_args, keys):
+    out, recorded = jax.vmap(one, in_axes=(None, None, 0))(params, reset_args, keys)
+    if record:
+      return out, jax.tree.map(lambda x: x[:record], recorded)
+    return out
+
+  return jax.jit(run)
+
+
+def evaluate(evaluator, params, reset_args, keys: jax.Array, batch: int) -> dict:
+  """`evaluator` over `keys` [E] in batches of `batch` (one compile; the last batch may
+  be smaller); per-episode metrics concatenated as NumPy arrays [E]."""
+  outs = [jax.device_get(evaluator(params, reset_args, keys[i:i + batch]))
+          for i in range(0, len(keys), batch)]
+  return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+  """95% Wilson score interval of a rate of `successes` in `n`."""
+  if n == 0:
+    return float("nan"), float("nan")
+  p = successes / n
+  centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+  half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+  return centre - half, centre + half
+
+
+def summarise(out: dict) -> dict:
+  """Episode metrics [E] -> success rate with its 95% Wilson interval, mean time to
+  insert over the successes, mean and max peak force, safety-stop and blow-up counts."""
+  success = np.asarray(out["success"]).astype(bool)
+  n, s = len(success), int(success.sum())
+  lo, hi = wilson_interval(s, n)
+  times = np.asarray(out["time_to_insert"])[success]
+  peak = np.asarray(out["peak_force"])
+  return {"episodes": n, "successes": s, "success_rate": s / n, "ci95": [lo, hi],
+          "time_to_insert_mean": float(times.mean()) if s else float("nan"),
+          "peak_force_mean": float(peak.mean()), "peak_force_max": float(peak.max()),
+          "safety_stops": int(np.asarray(out["safety_stop"]).sum()),
+          "blowups": int(np.asarray(out["blowup"]).sum())}
+
+
+def scene_groups(conditions: list[tuple[str, dict]], runtime_keys: Sequence[str]
+                 ) -> list[list[tuple[str, dict]]]:
+  """(split, condition overrides) grouped by everything but their runtime randomization
+  (`runtime_keys`, without the "randomization." prefix), in first-seen order: the
+  conditions of one group build the same scene and share one compiled evaluator."""
+  groups: dict = {}
+  for split, condition in conditions:
+    scene = tuple(sorted((k, v) for k, v in condition.items()
+                         if k.removeprefix("randomization.") not in runtime_keys))
+    groups.setdefault(scene, []).append((split, condition))
+  return list(groups.values())

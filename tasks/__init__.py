@@ -1,0 +1,2 @@
+"""Task code: joins `mjx_tactile` envs with `models` (priors, encoders, rewards), passing
+the models into the envs as functions. Jobs in `train/` sit on top."""

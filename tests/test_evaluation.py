@@ -1,0 +1,77 @@
+"""The batched evaluator library: Wilson intervals, scene groups, and the per-episode
+metrics of a jitted rollout against a hand-computed toy env."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import State
+
+from mjx_tactile import evaluation
+from mjx_tactile.envs.peg_insertion import RUNTIME_RANDOMIZATION
+
+
+def test_wilson_interval_matches_the_formula():
+  lo, hi = evaluation.wilson_interval(8, 10)
+  z = 1.959964
+  p, n = 0.8, 10
+  c = (p + z * z / (2 * n)) / (1 + z * z / n)
+  h = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+  np.testing.assert_allclose([lo, hi], [c - h, c + h])
+  assert evaluation.wilson_interval(0, 10)[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_conditions_of_one_scene_share_an_evaluator_group():
+  conditions = [("seen", {"scene.peg_size": 0.015}), ("seen", {"scene.peg_size": 0.02}),
+                ("unseen", {"scene.peg_size": 0.01}),
+                ("unseen", {"scene.peg_size": 0.015, "randomization.hole_tilt_max": 0.05}),
+                ("unseen", {"scene.peg_size": 0.015,
+                            "randomization.grasp_misalignment_max": 0.17})]
+  groups = evaluation.scene_groups(conditions, RUNTIME_RANDOMIZATION)
+  assert [[c for _, c in g] for g in groups] == [
+      [conditions[0][1], conditions[3][1], conditions[4][1]], [conditions[1][1]],
+      [conditions[2][1]]]
+  assert [s for s, _ in groups[0]] == ["seen", "unseen", "unseen"]
+
+
+def _counter_env():
+  """A 1-D toy env: x moves by the action; success once x >= 3; `force` is |action|;
+  done (a safety stop) when the action exceeds 2."""
+  def reset(key, start):
+    del key
+    x = jnp.asarray(start, jnp.float32)
+    return State(pipeline_state=None, obs=x[None], reward=jnp.zeros(()), done=jnp.zeros(()),
+                 metrics={"success": jnp.zeros(()), "force": jnp.zeros(()),
+                          "safety_stop": jnp.zeros(()), "blowup": jnp.zeros(())},
+                 info={"step_count": jnp.zeros((), jnp.int32)})
+
+  def step(state, action):
+    x = state.obs[0] + action
+    stop = (action > 2.0).astype(jnp.float32)
+    return state.replace(obs=x[None], done=stop, info={"step_count": state.info["step_count"] + 1},
+                         metrics={"success": (x >= 3.0).astype(jnp.float32), "force": jnp.abs(action),
+                                  "safety_stop": stop, "blowup": jnp.zeros(())})
+  return reset, step
+
+
+def test_episode_metrics_count_only_the_live_steps():
+  reset, step = _counter_env()
+  policy = lambda speed, obs: speed        # constant speed
+  run = evaluation.make_evaluator(reset, step, policy, episode_length=6, ctrl_dt=0.5)
+  keys = jax.random.split(jax.random.PRNGKey(0), 2)
+  # speed 1 from 0: x = 1, 2, 3 -> success at step 3 (1.5 s), peak force 1, no stop
+  out = jax.device_get(run(jnp.float32(1.0), jnp.float32(0.0), keys))
+  np.testing.assert_array_equal(out["success"], [True, True])
+  np.testing.assert_allclose(out["time_to_insert"], [1.5, 1.5])
+  np.testing.assert_allclose(out["peak_force"], [1.0, 1.0])
+  assert not out["safety_stop"].any()
+  # speed 2.5: the first step stops the episode (x = 2.5, no success); nothing after counts
+  out = jax.device_get(run(jnp.float32(2.5), jnp.float32(0.0), keys))
+  assert not out["success"].any() and out["safety_stop"].all()
+  assert np.isnan(out["time_to_insert"]).all()
+  np.testing.assert_allclose(out["peak_force"], [2.5, 2.5])
+  merged = evaluation.evaluate(run, jnp.float32(1.0), jnp.float32(2.0),
+                               jax.random.split(jax.random.PRNGKey(1), 5), batch=2)
+  np.testing.assert_allclose(merged["time_to_insert"], np.full(5, 0.5))   # x = 3 at step 1
+  summary = evaluation.summarise(merged)
+  assert summary["successes"] == 5 and summary["episodes"] == 5 and summary["safety_stops"] == 0

@@ -1,0 +1,89 @@
+"""train.residual, the main job: its CLI, its workdir, its stages in order, and the
+masked-trajectory-encoder prior it trains."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from configs import residual as residual_config
+from mjx_tactile.datasets import windows
+from tests.residual_fixtures import synthetic_demos
+from train import residual
+from train import run_directory
+
+
+def test_cli_refuses_unknown_keys_listing_the_valid_ones():
+  cfg = residual_config.get_config()
+  with pytest.raises(SystemExit, match=r"'ppo.num_env'; valid keys under ppo: .*ppo.num_envs"):
+    residual.check_override_keys(["--config.ppo.num_env=3"], cfg)
+  with pytest.raises(SystemExit, match="unknown config key 'bogus'; valid keys: .*ppo.num_envs"):
+    residual.check_override_keys(["--config.bogus=1"], cfg)
+  residual.check_override_keys(["--config.ppo.num_envs=8", "--resume"], cfg)
+
+
+def test_missing_dataset_message_gives_the_exact_command(tmp_path):
+  cfg = residual_config.get_config()
+  cfg.demos.dir = str(tmp_path / "none")
+  cfg.demos.generate = False
+  with pytest.raises(FileNotFoundError, match=r"python -m mjx_tactile\.demos --env PegInsertion "
+                     r"--embodiment demonstrator --episodes 16 --batch 16 --out .*none"):
+    residual.ensure_demos(cfg, audio=False, progress=False)
+
+
+def test_encoder_checkpoint_of_another_config_is_refused_naming_the_key(tmp_path):
+  cfg = residual_config.get_config()
+  cfg.workdir = str(tmp_path)
+  enc = cfg.prior.encoder_config
+  enc.update(epochs=1, batch_size=8, log_every=1, checkpoint_every=1)
+  enc.model.update(content_dim=8, spatial_dim=8, layers=1, heads=2, ffn_dim=8, window=3)
+  cfg.task.history = 3
+  cfg.task.reward.ot_window = 3
+  demos = synthetic_demos(np.random.default_rng(5), d=5, t=6)
+  encoder = residual.train_encoder(cfg, demos, ctrl_dt=0.1)
+  assert encoder.window == 3
+  features = encoder.encode(jax.tree.map(jnp.asarray, windows.memory_windows(demos, 3, encoder.pad)))
+  assert features.shape == (30, 16) and np.isfinite(np.asarray(features)).all()
+  cfg.prior.encoder_config.model.layers = 2
+  with pytest.raises(ValueError, match=r"model\.layers: checkpoint 1, config 2"):
+    residual.train_encoder(cfg, demos, ctrl_dt=0.1)
+
+
+def test_a_workdir_of_another_config_is_refused_naming_the_key(tmp_path):
+  cfg = residual_config.get_config()
+  run_directory.claim(str(tmp_path), cfg, residual.FIXED_KEYS, "workdir")
+  run_directory.claim(str(tmp_path), cfg, residual.FIXED_KEYS, "workdir")   # the same config: fine
+  cfg.ppo.num_envs = 64
+  with pytest.raises(ValueError, match=r"ppo\.num_envs: workdir 32, config 64"):
+    run_directory.claim(str(tmp_path), cfg, residual.FIXED_KEYS, "workdir")
+
+
+def test_a_bad_ppo_size_is_refused_before_the_workdir_is_claimed(tmp_path):
+  cfg = residual_config.get_config()
+  cfg.workdir = str(tmp_path / "run")
+  cfg.ppo.num_timesteps = -5
+  with pytest.raises(ValueError, match="num_timesteps"):
+    residual.run(cfg, progress=False)
+  assert not (tmp_path / "run" / "config.json").exists()   # a corrected rerun is not refused
+
+
+def test_run_clears_jax_caches_after_each_trained_variant(tmp_path, monkeypatch):
+  """XLA:CPU maps every executable into the process; seven variants' PPO programs once
+  exceeded Linux's 65,530 mappings, so `run` drops compiled programs between variants."""
+  cfg = residual_config.get_config()
+  cfg.workdir = str(tmp_path)
+  cfg.variants = ("prior", "residual_task", "residual_hybrid", "ppo")
+  calls = []
+  monkeypatch.setattr(residual, "ensure_demos", lambda *a, **k: "cmd")
+  monkeypatch.setattr(residual, "build_prior", lambda *a, **k: None)
+  monkeypatch.setattr(residual.task, "env_for_variant", lambda *a, **k: None)
+  monkeypatch.setattr(residual.ppo, "train",
+                      lambda env, cfg, run_dir, name, *a, **k: calls.append(name) or {"variant": name})
+  monkeypatch.setattr(residual.jax, "clear_caches", lambda: calls.append("clear"))
+  monkeypatch.setattr(residual.residual_evaluation, "evaluate_all",
+                      lambda *a, **k: calls.append("evaluate") or {"results": [], "video": None})
+  monkeypatch.setattr(residual.residual_report, "write", lambda *a, **k: None)
+  report = residual.run(cfg, progress=False)
+  assert calls == ["residual_task", "clear", "residual_hybrid", "clear", "ppo", "clear",
+                   "evaluate"]
+  assert [s["variant"] for s in report["training"]] == ["residual_task", "residual_hybrid", "ppo"]

@@ -1,0 +1,58 @@
+"""train.residual_evaluation: each variant on the prior of its modality, and rows in the
+report's order."""
+
+import numpy as np
+
+from configs import residual as residual_config
+from train import residual_evaluation
+
+
+def test_evaluation_runs_each_prior_variant_on_the_prior_of_its_modality(tmp_path,
+                                                                        monkeypatch):
+  """prior_A is the audio prior alone (alpha 0 on the A env), prior the tactile one."""
+  cfg = residual_config.get_config()
+  cfg.evaluation.episodes = cfg.evaluation.batch = 4
+  cfg.evaluation.seen, cfg.evaluation.unseen = ({"scene.peg_size": 0.02},), ()
+  cfg.video.episodes = 0
+  priors = {"T": "tactile prior", "A": "audio prior"}
+
+  class Scene:
+    def randomization_values(self):
+      return {}
+  monkeypatch.setattr(residual_evaluation.envs, "make", lambda *a, **k: Scene())
+  monkeypatch.setattr(residual_evaluation.task, "env_for_variant",
+                      lambda base, task_cfg, variant, prior: prior)
+  monkeypatch.setattr(residual_evaluation.ppo, "init_params", lambda ppo, env, seed: (None, "fresh"))
+  calls = []
+
+  def make_evaluator(env, net, episode_length, ctrl_dt, record):
+    def evaluate(params, args, keys):
+      alpha, gain, scale, randomization = args
+      calls.append((env, float(alpha), float(gain), params))
+      n = len(keys)
+      # the tactile prior inserts every episode, the audio prior none
+      return {"success": np.full(n, env == "tactile prior"), "time_to_insert": np.ones(n),
+              "peak_force": np.ones(n), "safety_stop": np.zeros(n, bool),
+              "blowup": np.zeros(n, bool)}
+    return evaluate
+  monkeypatch.setattr(residual_evaluation, "make_evaluator", make_evaluator)
+  out = residual_evaluation.evaluate_all(cfg, ["prior", "prior_A"], priors, str(tmp_path),
+                                         progress=False)
+  assert [(r["variant"], r["successes"]) for r in out["results"]] == [("prior", 4),
+                                                                      ("prior_A", 0)]
+  assert calls == [("tactile prior", 0.0, 1.0, "fresh"), ("audio prior", 0.0, 1.0, "fresh")]
+
+
+def test_results_are_reported_by_condition_then_in_the_variant_list_order():
+  conditions = [("seen", {"scene.peg_size": 0.015}), ("seen", {"scene.peg_size": 0.02}),
+                ("unseen", {"scene.peg_size": 0.015, "randomization.hole_tilt_max": 0.05})]
+  names = [residual_evaluation.condition_name(c) for _, c in conditions]
+  variants = ["prior", "residual_task", "residual_hybrid_A"]   # not alphabetical
+  # the order evaluate_all produces them in: scene group (15 mm ones first), then modality
+  evaluated = [("residual_task", 0), ("prior", 0), ("residual_task", 2), ("prior", 2),
+               ("residual_hybrid_A", 0), ("residual_hybrid_A", 2),
+               ("residual_task", 1), ("prior", 1), ("residual_hybrid_A", 1)]
+  rows = [{"variant": v, "split": conditions[i][0], "condition": names[i]} for v, i in evaluated]
+  ordered = residual_evaluation.in_report_order(rows, conditions, variants)
+  assert [(r["variant"], r["condition"]) for r in ordered] == [
+      (v, names[i]) for i in range(3) for v in variants]

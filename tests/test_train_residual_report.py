@@ -1,0 +1,37 @@
+"""train.residual_report: verdicts computed from Wilson intervals, and the log line."""
+
+from mjx_tactile.evaluation import wilson_interval
+from train import residual_report
+
+
+def test_report_verdicts_compare_success_and_safety_stops_by_wilson_intervals():
+  def row(variant, successes, stops, n=32):
+    return {"variant": variant, "split": "seen", "condition": "peg 20 mm", "episodes": n,
+            "success_rate": successes / n, "ci95": list(wilson_interval(successes, n)),
+            "safety_stops": stops}
+
+  # 4/32 vs 11/32 successes: Wilson [0.050, 0.281] and [0.200, 0.517] overlap;
+  # 16/32 vs 0/32 stops: [0.336, 0.664] and [0, 0.107] do not
+  prior, residual_row = row("prior", 4, 16), row("residual_hybrid", 11, 0)
+  success, stops = residual_report.ordering_sentences([prior, residual_row])
+  assert "34.4% vs 12.5%" in success and "intervals overlap" in success and "higher" in success
+  assert "0 of 32 episodes vs 16 of 32" in stops
+  assert "fewer than the prior alone (95% intervals do not overlap)" in stops
+  same = residual_report.ordering_sentences([prior, row("residual_task", 4, 16)])
+  assert all("equal to the prior alone" in s for s in same)
+  # an audio residual is compared with the audio prior where it was evaluated, else with
+  # the T prior, and the sentence names which
+  audio = row("residual_hybrid_A", 4, 16)
+  against_t = residual_report.ordering_sentences([prior, audio])
+  assert all("for prior:" in s and "equal to" in s for s in against_t)
+  against_a = residual_report.ordering_sentences([prior, row("prior_A", 0, 30), audio])
+  assert "12.5% vs 0.0% for prior_A" in against_a[0]
+  assert "16 of 32 episodes vs 30 of 32 for prior_A: fewer" in against_a[1]
+
+
+def test_result_line_states_the_counts_interval_and_stops():
+  row = {"variant": "prior", "split": "seen", "condition": "peg 20 mm", "episodes": 1000,
+         "successes": 212, "success_rate": 0.212, "ci95": list(wilson_interval(212, 1000)),
+         "safety_stops": 747, "peak_force_mean": 9.73, "peak_force_max": 14.0}
+  assert residual_report.result_line(row) == ("[residual] prior on seen peg 20 mm: 212/1000 = 21.2% "
+                                       "[18.8, 23.8], 747 safety stops, peak force 9.7 / 14.0 N")

@@ -1,0 +1,153 @@
+"""The main job's evaluation: every variant under every seen and unseen condition of
+seed 001 on the robot embodiment, through `mjx_tactile.evaluation`. Conditions that
+differ only in runtime randomization (hole offset, tilt, grasp misalignment) share one
+compiled evaluator per scene and modality; the prior alone, residuals and PPO from
+scratch share it too (alpha, prior gain and policy scale are runtime values)."""
+
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from ml_collections import config_dict
+from tqdm import tqdm
+
+from mjx_tactile import envs, evaluation
+from mjx_tactile.envs.peg_insertion import RUNTIME_RANDOMIZATION
+from tasks import residual_insertion as task
+from train import ppo, residual_report
+
+
+def env_overrides(cfg: config_dict.ConfigDict, condition: dict | None = None,
+                  audio: bool = False) -> dict:
+  """The PegInsertion overrides of the job's env config under `condition`."""
+  e = cfg.env
+  out = {"ctrl_dt": e.ctrl_dt, "episode_length": e.episode_length, "scene.timestep": e.timestep,
+         "action_scale.position": e.action_scale, "audio": bool(e.audio or audio)}
+  return {**out, **(condition or {})}
+
+
+def condition_name(condition: dict) -> str:
+  parts = [f"peg {condition.get('scene.peg_size', 0.02) * 1000:g} mm"]
+  if condition.get("randomization.hole_tilt_max"):
+    parts.append(f"tilt {math.degrees(condition['randomization.hole_tilt_max']):g} deg")
+  if condition.get("randomization.grasp_misalignment_max"):
+    parts.append(f"misalign {math.degrees(condition['randomization.grasp_misalignment_max']):g} deg")
+  return ", ".join(parts)
+
+
+def in_report_order(results: list[dict], conditions: list[tuple[str, dict]],
+                    variants: list[str]) -> list[dict]:
+  """`results` sorted by condition as configured (seen first), then by the variant list,
+  whatever order the scene groups and modalities evaluated them in."""
+  order = {(split, condition_name(c)): i for i, (split, c) in enumerate(conditions)}
+  rank = {name: i for i, name in enumerate(variants)}
+  return sorted(results, key=lambda r: (order[(r["split"], r["condition"])], rank[r["variant"]]))
+
+
+def strong_types(tree):
+  """`tree` without weak types, so that fresh and restored params hit one compilation."""
+  return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)) if hasattr(x, "dtype") else x, tree)
+
+
+def make_evaluator(env, net, episode_length: int, ctrl_dt: float, record: int = 0):
+  """A jitted `(params, (alpha, prior_gain, policy_scale, randomization), keys [E]) ->
+  per-episode metrics` of brax policy `net` (its deterministic mode) on the residual task
+  `env`; `randomization` holds every RUNTIME_RANDOMIZATION key of the base env. With
+  `record` > 0 it also returns (qpos [record, T, nq], mocap_pos, mocap_quat) of the first
+  `record` episodes for rendering."""
+  dist = net.parametric_action_distribution
+
+  def reset(key, args):
+    alpha, gain, _, randomization = args
+    return env.reset_with(key, alpha, gain, randomization)
+
+  def policy(params_and_scale, obs):
+    params, scale = params_and_scale
+    logits = net.policy_network.apply(params[0], params[1], obs[None])
+    return scale * dist.mode(logits)[0]
+
+  def pose(state):
+    d = state.pipeline_state
+    return d.qpos, d.mocap_pos, d.mocap_quat
+
+  inner = evaluation.make_evaluator(reset, env.step, policy, episode_length, ctrl_dt,
+                                    record=record, record_fn=pose)
+
+  @jax.jit
+  def run(params, args, keys):
+    out = inner((params, args[2]), args, keys)
+    if not record:
+      return out
+    out, ((qpos, _, _), (_, mocap_pos, mocap_quat)) = out
+    return out, (qpos, mocap_pos, mocap_quat)
+
+  return run
+
+
+def variant_params(cfg, name: str, variant: task.Variant, env, base, priors: dict,
+                   fresh, workdir: str):
+  """(params, alpha, prior gain, policy scale) of a variant on its modality's `env`."""
+  if variant.kind == "prior":
+    return fresh, 0.0, 1.0, 0.0
+  run_dir = os.path.join(workdir, "variants", name)
+  if variant.kind == "ppo":
+    ppo_env = task.env_for_variant(base, cfg.task, variant, priors[variant.modality])
+    return ppo.load_params(cfg.ppo, ppo_env, run_dir, cfg.seed)[1], 1.0, 0.0, 1.0
+  return ppo.load_params(cfg.ppo, env, run_dir, cfg.seed)[1], cfg.task.alpha, 1.0, 1.0
+
+
+def evaluate_all(cfg, variants: list[str], priors: dict, workdir: str,
+                 progress: bool = True) -> dict:
+  """Every variant on every seen and unseen condition; `priors` maps modality ->
+  `tasks.residual_insertion.Prior`. Rows are logged as they finish, so a run cut short
+  keeps them."""
+  ev = cfg.evaluation
+  parsed = {v: task.Variant.parse(v) for v in variants}
+  results = []
+  conditions = ([("seen", dict(c)) for c in ev.seen] + [("unseen", dict(c)) for c in ev.unseen])
+  # in the order the variants name them: the video shows the first residual of the list
+  modalities = list(dict.fromkeys(p.modality for p in parsed.values()))
+  keys = jax.random.split(jax.random.PRNGKey(cfg.seed + 10_000), ev.episodes)
+  bar = tqdm(total=len(conditions) * len(variants), desc="evaluation", unit="run",
+             disable=not progress)
+  video = None
+  for group in evaluation.scene_groups(conditions, RUNTIME_RANDOMIZATION):
+    # each condition's own env validates its values (its scene equals the group's)
+    runs = [(split, condition, {k: np.float32(v) for k, v in envs.make(
+        "PegInsertion", **env_overrides(cfg, condition)).randomization_values().items()})
+        for split, condition in group]
+    for modality in modalities:
+      needs_audio = modality in ("A", "T+A")
+      base = envs.make("PegInsertion", **env_overrides(cfg, group[0][1], needs_audio))
+      env = task.env_for_variant(base, cfg.task, task.Variant("residual", "task", modality),
+                                 priors[modality])
+      net, fresh = ppo.init_params(cfg.ppo, env, cfg.seed)
+      record = cfg.video.episodes if video is None and any(s == "seen" for s, _ in group) else 0
+      evaluator = make_evaluator(env, net, cfg.env.episode_length, cfg.env.ctrl_dt, record)
+      for split, condition, randomization in runs:
+        for name, v in parsed.items():
+          if v.modality != modality:
+            continue
+          params, alpha, gain, scale = variant_params(cfg, name, v, env, base, priors, fresh,
+                                                      workdir)
+          args = (np.float32(alpha), np.float32(gain), np.float32(scale), randomization)
+          params = strong_types(params)
+          if record:
+            outs = []
+            for first in range(0, ev.episodes, ev.batch):
+              out, traj = evaluator(params, args, keys[first:first + ev.batch])
+              if v.kind == "residual" and video is None and split == "seen":
+                video = {"variant": name, "condition": condition_name(condition),
+                         "traj": jax.device_get(traj), "overrides": env_overrides(cfg, condition)}
+              outs.append(jax.device_get(out))
+            merged = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+          else:
+            merged = evaluation.evaluate(evaluator, params, args, keys, ev.batch)
+          results.append({"variant": name, "split": split, "condition": condition_name(condition),
+                          **evaluation.summarise(merged)})
+          tqdm.write(residual_report.result_line(results[-1]))
+          bar.update(1)
+  bar.close()
+  return {"results": in_report_order(results, conditions, variants), "video": video}
