@@ -1,6 +1,7 @@
 """Nearest-neighbour retrieval in JAX: exact chunked kNN, VINN weighting (MimicTouch),
-TaMeSo-bot's random choice among the top k, MimicTouch's per-input normalisation, and a
-frozen `RetrievalPolicy` pytree that can live inside a jitted env step.
+TaMeSo-bot's random choice among the top k and MimicTouch's per-input normalisation. The
+frozen memory that acts with them inside a jitted env step is
+`models.retrieval_prior.RetrievalPrior`.
 
 Shapes: Q queries, M database keys, D features, K neighbours, A action dims.
 """
@@ -10,7 +11,6 @@ from typing import Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
 
 def _is_concrete(x) -> bool:
@@ -147,7 +147,9 @@ def input_scales(inputs: Sequence[jax.Array]) -> jax.Array:
 def knn_aggregate(queries: Sequence[jax.Array], keys: Sequence[jax.Array], scales: jax.Array,
                   k: int, chunk: int = 65536) -> tuple[jax.Array, jax.Array]:
   """Top-k by the aggregate distance sum_j scales[j] |q_j - key_j| over J inputs.
-  queries[j] [Q, D_j], keys[j] [M, D_j]; returns distances [Q, K], indices [Q, K]."""
+  queries[j] [Q, D_j], keys[j] [M, D_j]; returns distances [Q, K], indices [Q, K]. As in
+  `knn`, a query holding NaN in any input gets indices -1 and infinite distances under jit
+  (eager calls raise)."""
   if len(queries) != len(keys) or len(keys) != scales.shape[0]:
     raise ValueError(f"{len(queries)} query inputs, {len(keys)} key inputs and "
                      f"{scales.shape[0]} scales must agree")
@@ -173,38 +175,6 @@ def knn_aggregate(queries: Sequence[jax.Array], keys: Sequence[jax.Array], scale
   exact = sum(scales[j] * jnp.sqrt(jnp.sum((q[:, None] - key[idx]) ** 2, -1))
               for j, (q, key) in enumerate(zip(queries, keys)))
   order = jnp.argsort(exact, axis=1)
-  return jnp.take_along_axis(exact, order, 1), jnp.take_along_axis(idx, order, 1)
-
-
-@struct.dataclass
-class RetrievalPolicy:
-  """A frozen tactile memory: keys [M, D] with their actions [M, A] (and, optionally, the
-  frozen encoder params that made the keys). A pytree: pass it into jitted code."""
-  keys: jax.Array
-  actions: jax.Array
-  encoder_params: object = None
-  k: int = struct.field(pytree_node=False, default=5)
-  mode: str = struct.field(pytree_node=False, default="vinn")   # "vinn" or "random_of_k"
-
-  @classmethod
-  def create(cls, keys, actions, k: int = 5, mode: str = "vinn", encoder_params=None):
-    keys, actions = jnp.asarray(keys), jnp.asarray(actions)
-    _check_database(keys)
-    if actions.ndim != 2 or actions.shape[0] != keys.shape[0]:
-      raise ValueError(f"actions must be [M={keys.shape[0]}, A], got {actions.shape}")
-    if not np.isfinite(np.asarray(actions)).all():
-      raise ValueError("actions hold NaN or inf")
-    if mode not in ("vinn", "random_of_k"):
-      raise ValueError(f"mode must be 'vinn' or 'random_of_k', got {mode!r}")
-    if not 1 <= k <= keys.shape[0]:
-      raise ValueError(f"k must be in [1, {keys.shape[0]}] (the database size), got {k}")
-    return cls(keys=keys, actions=actions, encoder_params=encoder_params, k=k, mode=mode)
-
-  def act(self, features: jax.Array, rng: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Actions [Q, A] for query features [Q, D], and the nearest distance [Q]."""
-    d, i = knn(features, self.keys, self.k)
-    if self.mode == "vinn":
-      action = vinn_action(d, i, self.actions)
-    else:
-      action = self.actions[random_of_k(rng, i)]
-    return action, d[:, 0]
+  exact, idx = jnp.take_along_axis(exact, order, 1), jnp.take_along_axis(idx, order, 1)
+  finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(q), axis=1) for q in queries]), axis=0)
+  return jnp.where(finite[:, None], exact, jnp.inf), jnp.where(finite[:, None], idx, -1)

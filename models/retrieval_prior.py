@@ -1,6 +1,7 @@
-"""A frozen nearest-neighbour prior over robot-rate demonstration steps, usable inside a
-jitted env step: MimicTouch's VINN (k = 5, softmax of minus the aggregate distance) or
-TaMeSo-bot's uniform choice among the top k = 3.
+"""A frozen nearest-neighbour memory (keys per input, actions) that acts inside a jitted
+env step: MimicTouch's VINN (k = 5, softmax of minus the aggregate distance) or
+TaMeSo-bot's uniform choice among the top k = 3. With one input it is a plain kNN policy
+over feature vectors.
 
 Each input (hand pose relative to the believed hole, taxels, F/T, audio) is scaled so
 that its largest pairwise distance in the memory is 1, and the scaled distances are
@@ -53,6 +54,11 @@ class RetrievalPrior:
     for n, key in zip(names, keys):
       if not np.isfinite(np.asarray(key)).all():
         raise ValueError(f"prior memory input {n!r} holds NaN or inf")
+    actions = np.asarray(steps["action"])
+    if actions.ndim != 2 or actions.shape[0] != keys[0].shape[0]:
+      raise ValueError(f"actions must be [M={keys[0].shape[0]}, A], got {actions.shape}")
+    if not np.isfinite(actions).all():
+      raise ValueError("the memory's actions hold NaN or inf")
     if not 1 <= k <= keys[0].shape[0]:
       raise ValueError(f"prior k must be in [1, {keys[0].shape[0]}] (the memory size), got {k}")
     return cls(keys=keys, scales=retrieval.input_scales(keys),
@@ -63,15 +69,17 @@ class RetrievalPrior:
     return int(self.actions.shape[0])
 
   def act(self, queries: dict, rng: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """One query (a dict of unbatched inputs, as `query_inputs` makes) -> action [6] and
-    the nearest aggregate distance []."""
+    """One query (a dict of unbatched inputs, as `query_inputs` makes) -> action [A] and
+    the nearest aggregate distance []. A query holding NaN retrieves nothing: under jit
+    it gets a zero action and an infinite distance (eager calls raise)."""
     q = [jnp.reshape(queries[n], (1, -1)) for n in self.names]
     d, i = retrieval.knn_aggregate(q, self.keys, self.scales, self.k)
+    found = i[0, 0] >= 0
     if self.mode == "vinn":
-      action = retrieval.vinn_action(d, i, self.actions)[0]
+      action = retrieval.vinn_action(jnp.where(found, d, 0.0), jnp.maximum(i, 0), self.actions)[0]
     else:
-      action = self.actions[retrieval.random_of_k(rng, i)][0]
-    return action, d[0, 0]
+      action = self.actions[retrieval.random_of_k(rng, jnp.maximum(i, 0))][0]
+    return jnp.where(found, action, 0.0), d[0, 0]
 
 
 def query_inputs(hand_rel: jax.Array, tactile: jax.Array, ft: jax.Array,

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from models import retrieval
+from models import retrieval, retrieval_prior
 
 
 def _brute(queries, keys, k):
@@ -71,20 +71,37 @@ def test_per_input_normalisation_and_aggregate_distance():
   np.testing.assert_allclose(np.asarray(d), np.take_along_axis(agg, ref, 1), rtol=1e-4)
 
 
-def test_retrieval_policy_inside_jit():
+def test_a_one_input_memory_is_a_knn_policy_inside_jit():
   rng = np.random.default_rng(2)
   keys = rng.normal(size=(64, 6)).astype(np.float32)
   actions = rng.normal(size=(64, 3)).astype(np.float32)
-  policy = retrieval.RetrievalPolicy.create(keys, actions, k=1)
-  act, dist = jax.jit(lambda p, q, r: p.act(q, r))(policy, jnp.asarray(keys[:4] + 1e-4),
-                                                   jax.random.PRNGKey(0))
+  policy = retrieval_prior.RetrievalPrior.create({"x": keys, "action": actions}, ("x",), k=1)
+  act_all = jax.jit(jax.vmap(lambda p, q, r: p.act({"x": q}, r), in_axes=(None, 0, None)))
+  act, dist = act_all(policy, jnp.asarray(keys[:4] + 1e-4), jax.random.PRNGKey(0))
   np.testing.assert_allclose(np.asarray(act), actions[:4], rtol=1e-5)   # k = 1: own action
   assert np.all(np.asarray(dist) < 1e-3)
-  tameso = retrieval.RetrievalPolicy.create(keys, actions, k=3, mode="random_of_k")
-  a, _ = tameso.act(jnp.asarray(keys[:2]), jax.random.PRNGKey(1))
+  tameso = retrieval_prior.RetrievalPrior.create({"x": keys, "action": actions}, ("x",), k=3,
+                                                 mode="random_of_k")
+  a, _ = act_all(tameso, jnp.asarray(keys[:2]), jax.random.PRNGKey(1))
   nearest = _brute(keys[:2], keys, 3)[1]
   for q in range(2):
     assert any(np.allclose(a[q], actions[j]) for j in nearest[q])
+
+
+def test_a_nan_query_retrieves_no_stored_action_in_either_mode():
+  rng = np.random.default_rng(3)
+  keys = rng.normal(size=(16, 4)).astype(np.float32)
+  actions = rng.uniform(0.5, 1.0, size=(16, 2)).astype(np.float32)   # no stored action is 0
+  nan_query = jnp.asarray(keys[0]).at[1].set(jnp.nan)
+  for mode in ("vinn", "random_of_k"):
+    policy = retrieval_prior.RetrievalPrior.create({"x": keys, "action": actions}, ("x",), k=3,
+                                                   mode=mode)
+    action, dist = jax.jit(lambda p, q: p.act({"x": q}, jax.random.PRNGKey(0)))(policy, nan_query)
+    np.testing.assert_array_equal(np.asarray(action), [0.0, 0.0])
+    assert np.isinf(float(dist))
+  d, i = jax.jit(lambda q: retrieval.knn_aggregate([q], [jnp.asarray(keys)], jnp.ones(1), 2))(
+      nan_query[None])
+  assert np.all(np.asarray(i) == -1) and np.all(np.isinf(np.asarray(d)))
 
 
 def test_bad_input_is_refused():
@@ -104,4 +121,4 @@ def test_bad_input_is_refused():
   assert np.all(np.asarray(i[1]) == -1) and np.all(np.isinf(np.asarray(d[1])))
   assert np.all(np.asarray(i[0]) >= 0)
   with pytest.raises(ValueError, match="actions must be"):
-    retrieval.RetrievalPolicy.create(keys, jnp.ones((9, 2)))
+    retrieval_prior.RetrievalPrior.create({"x": keys, "action": jnp.ones((9, 2))}, ("x",))
