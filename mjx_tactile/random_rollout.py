@@ -1,5 +1,5 @@
-"""Batched rollout demo: `python -m mjx_tactile.rollout_demo` prints throughput and
-tactile readings of random downward-biased actions in B parallel envs."""
+"""Random actions in B parallel envs: `python -m mjx_tactile.random_rollout` prints the
+batched rollout's throughput and the taxel forces it reads (no policy, no dataset)."""
 
 import argparse
 import time
