@@ -213,7 +213,7 @@ model = mujoco.MjModel.from_xml_path(sys.argv[1])
 data = mujoco.MjData(model)
 poses = np.load(sys.argv[2])
 depths = []
-with mujoco.Renderer(model, {H}, {W}) as renderer:
+with mujoco.Renderer(model, int(sys.argv[4]), int(sys.argv[5])) as renderer:
   renderer.enable_depth_rendering()
   for qpos, mocap in zip(poses["qpos"], poses["mocap"]):
     data.qpos, data.mocap_pos = qpos, mocap
@@ -227,29 +227,33 @@ np.save(sys.argv[3], np.stack(depths))
 def test_depth_matches_mujoco_renderer(scene, tmp_path):
   """The pixel convention (top-left origin, vertical fovy, -z view axis) and z-depth agree
   with MuJoCo's own OpenGL depth rendering, under EGL in a subprocess."""
+  width, height = 48, 36  # enough for every object to have pixels off its silhouette
   qpos, mocap = _poses(scene)
   (tmp_path / "scene.xml").write_text(_scene_xml(materials=True))
   np.savez(tmp_path / "poses.npz", qpos=qpos, mocap=mocap)
   run = subprocess.run(
-      [sys.executable, "-c", _RENDERER_SCRIPT.format(H=H, W=W), str(tmp_path / "scene.xml"),
-       str(tmp_path / "poses.npz"), str(tmp_path / "depth.npy")],
+      [sys.executable, "-c", _RENDERER_SCRIPT, str(tmp_path / "scene.xml"),
+       str(tmp_path / "poses.npz"), str(tmp_path / "depth.npy"), str(height), str(width)],
       env={**os.environ, "MUJOCO_GL": "egl"}, capture_output=True, text=True, timeout=120,
       check=False)
   if run.returncode:
     pytest.skip(f"mujoco.Renderer under EGL failed: {run.stderr.strip()[-500:]}")
   gl_depth = np.load(tmp_path / "depth.npy")
+  gl_far = scene.vis.map.zfar * scene.stat.extent
   mx = mjx.put_model(scene)
   data, _ = _forward_batch(scene, qpos, mocap)
-  images = _render_batch(cameras.make_camera(scene, "overhead", W, H, max_depth=MAX_DEPTH),
-                         mx, data)
+  cam = cameras.make_camera(scene, "overhead", width, height, max_depth=gl_far)
+  images = jax.jit(cameras.render_batch)(cam, mx, data)
+  pill = scene.geom("pill").id  # group 3, which the renderer hides by default
   for b in range(2):
-    seg = np.asarray(images.segmentation[b])
-    # the renderer draws spheres, capsules and cylinders as meshes (~0.5 mm off at these
-    # sizes); the renderer's group 3 (the capsule) is hidden, and silhouettes may differ
-    inside = ~_silhouette(seg) & (seg >= 0) & (seg != scene.geom("pill").id)
-    assert inside.sum() > 0.4 * seg.size
-    np.testing.assert_allclose(np.asarray(images.depth[b])[inside], gl_depth[b][inside],
-                               atol=2e-3, rtol=0)
+    seg, depth = np.asarray(images.segmentation[b]), np.asarray(images.depth[b])
+    inside = ~_silhouette(seg) & (seg != pill)
+    np.testing.assert_array_equal(seg[inside] < 0, gl_depth[b][inside] > 0.99 * gl_far)
+    # the renderer draws spheres and cylinders as meshes, ~0.5 mm inside them at these sizes
+    inside &= seg >= 0
+    for name in ("floor", "box", "ball", "gem", "can"):
+      assert np.any(inside & (seg == scene.geom(name).id)), name
+    np.testing.assert_allclose(depth[inside], gl_depth[b][inside], atol=2e-3, rtol=0)
 
 
 def test_uint8_and_normalised_depth():
