@@ -100,7 +100,8 @@ def _forward_batch(model: mujoco.MjModel, qpos: np.ndarray, mocap: np.ndarray
   return batch, mj_datas
 
 
-def _mj_ray_images(model, data, camera, max_depth, geomgroup=None, bodyexclude=-1):
+def _mj_ray_images(model, data, camera, max_depth, geomgroup=None, flg_static=True,
+                   bodyexclude=-1):
   """Reference depth [H, W] (z-depth) and segmentation [H, W] from C mj_ray, in float64."""
   cam = model.camera(camera).id
   focal = 0.5 * H / np.tan(np.deg2rad(model.cam_fovy[cam]) / 2)
@@ -112,7 +113,7 @@ def _mj_ray_images(model, data, camera, max_depth, geomgroup=None, bodyexclude=-
       unit /= np.linalg.norm(unit)
       geom = np.array([-1], np.int32)
       dist = mujoco.mj_ray(model, data, data.cam_xpos[cam], data.cam_xmat[cam].reshape(3, 3)
-                           @ unit, groups, 1, bodyexclude, geom)
+                           @ unit, groups, flg_static, bodyexclude, geom)
       if dist >= 0 and dist * -unit[2] <= max_depth:
         depth[row, col], seg[row, col] = dist * -unit[2], geom[0]
   return depth, seg
@@ -187,6 +188,17 @@ def test_geomgroup_hides_other_groups(scene):
                   *_mj_ray_images(scene, mj_data, "overhead", MAX_DEPTH, geomgroup=groups))
   assert scene.geom("pill").id not in np.asarray(image.segmentation)
   assert scene.geom("pill").id in _mj_ray_images(scene, mj_data, "overhead", MAX_DEPTH)[1]
+
+
+def test_flg_static_false_hides_the_world(scene):
+  mx = mjx.put_model(scene)
+  mj_data = mujoco.MjData(scene)
+  mujoco.mj_forward(scene, mj_data)
+  cam = cameras.make_camera(scene, "overhead", W, H, max_depth=MAX_DEPTH, flg_static=False)
+  image = jax.jit(cameras.render)(cam, mx, mjx.put_data(scene, mj_data))
+  _assert_matches(image.depth, image.segmentation,
+                  *_mj_ray_images(scene, mj_data, "overhead", MAX_DEPTH, flg_static=False))
+  assert scene.geom("floor").id not in np.asarray(image.segmentation)
 
 
 def test_bodyexclude_hides_the_cameras_own_tool(scene):
@@ -283,6 +295,15 @@ def test_unknown_camera_names_the_camera_and_lists_the_cameras(scene):
 def test_bad_resolution(scene, width, height, field):
   with pytest.raises(ValueError, match=f"{field} must be a positive integer"):
     cameras.make_camera(scene, "overhead", width, height)
+
+
+def test_geoms_mjx_ray_cannot_see_are_named_in_a_warning():
+  model = mujoco.MjModel.from_xml_string("""
+    <mujoco><asset><hfield name="terrain" nrow="3" ncol="3" size="1 1 .1 .1"/></asset>
+      <worldbody><camera name="eye" pos="0 0 1"/>
+        <geom name="ground" type="hfield" hfield="terrain"/></worldbody></mujoco>""")
+  with pytest.warns(UserWarning, match=r"hfield geoms \['ground'\] are invisible"):
+    cameras.make_camera(model, "eye", W, H)
 
 
 def test_bad_options(scene):
