@@ -22,6 +22,7 @@ construction.
 """
 
 import math
+import numbers
 import warnings
 from collections.abc import Sequence
 
@@ -85,7 +86,8 @@ def make_camera(model: mujoco.MjModel, camera: str | int, width: int, height: in
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
       raise ValueError(f"camera {camera!r}: {name} must be a positive integer number of "
                        f"pixels, got {value!r}")
-  if not (isinstance(max_depth, (int, float)) and math.isfinite(max_depth) and max_depth > 0):
+  if isinstance(max_depth, bool) or not isinstance(max_depth, numbers.Real) \
+      or not math.isfinite(max_depth) or max_depth <= 0:
     raise ValueError(f"camera {camera!r}: max_depth must be a finite distance > 0 m, "
                      f"got {max_depth!r}")
   if model.cam_projection[cam_id] != mujoco.mjtProjection.mjPROJ_PERSPECTIVE:
@@ -99,7 +101,8 @@ def make_camera(model: mujoco.MjModel, camera: str | int, width: int, height: in
     raise ValueError(f"camera {camera!r}: geomgroup must have {mujoco.mjNGROUP} flags "
                      f"(one per geom group), got {len(groups)}")
   excluded = tuple(_body_id(model, b) for b in
-                   ((bodyexclude,) if isinstance(bodyexclude, (str, int)) else bodyexclude))
+                   ((bodyexclude,) if isinstance(bodyexclude, (str, int, np.integer))
+                    else bodyexclude))
 
   seen = np.ones(model.ngeom, bool)
   if groups:

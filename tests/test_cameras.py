@@ -313,3 +313,11 @@ def test_bad_options(scene):
     cameras.make_camera(scene, "overhead", W, H, bodyexclude="elbow")
   with pytest.raises(ValueError, match="max_depth must be"):
     cameras.make_camera(scene, "overhead", W, H, max_depth=0.0)
+  unusual = mujoco.MjModel.from_xml_string("""
+    <mujoco><worldbody><camera name="ortho" projection="orthographic"/>
+      <camera name="intrinsic" sensorsize=".01 .01" focal=".01 .01" resolution="10 10"/>
+    </worldbody></mujoco>""")
+  with pytest.raises(ValueError, match="'ortho' is orthographic"):
+    cameras.make_camera(unusual, "ortho", W, H)
+  with pytest.raises(ValueError, match="'intrinsic' sets sensorsize"):
+    cameras.make_camera(unusual, "intrinsic", W, H)
