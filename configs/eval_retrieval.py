@@ -48,6 +48,7 @@ def get_config() -> config_dict.ConfigDict:
           batch_size=32,               # paper: 128
           learning_rate=1e-3,          # paper: 1e-4 (a tiny model on few steps needs more)
           log_every=10,
+          validate_every=100,
           checkpoint_every=200,
           keep_checkpoints=1,
       ),

@@ -20,6 +20,7 @@ def get_config() -> config_dict.ConfigDict:
       train_fraction=0.8,              # split by episode
       seed=0,
       log_every=50,                    # steps
+      validate_every=500,              # steps; the lowest validation loss is the best checkpoint
       checkpoint_every=500,            # steps
       keep_checkpoints=3,
   )

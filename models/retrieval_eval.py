@@ -7,12 +7,13 @@ Shapes: Q queries, M database rows, W windows, H window length, B sequences, T t
 D features, A = 6 action dims (delta position, then delta Euler angles, env units).
 """
 
+from typing import Callable
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mjx_tactile.eval_noise import EvalNoise, add_eval_noise
 from models import retrieval
 
 TAXELS = 9
@@ -43,9 +44,10 @@ def nearest_action(queries: jax.Array, keys: jax.Array, actions: jax.Array) -> j
 
 def every_step_windows(episodes: list[dict[str, np.ndarray]], window: int,
                        pad: str) -> dict[str, np.ndarray]:
-  """History windows ending at every step t of every episode, in the layout of
-  `trajectory_windows.load_windows`: taxels [W, H, 9, 3], action, ft [W, H, 6], arm,
-  gripper [W, H, 7], plus episode [W], step [W] and target [W, 6] = action at t.
+  """History windows ending at every step t of every episode, in the layout of the masked
+  encoder's training windows (`mjx_tactile.datasets.windows`): taxels [W, H, 9, 3],
+  action, ft [W, H, 6], arm, gripper [W, H, 7], plus episode [W], step [W] and
+  target [W, 6] = action at t.
 
   Before step 0 the history repeats step 0's observations with zero actions (the robot
   has not moved yet), so every step is a query, whatever H ("for each tactile state in
@@ -143,16 +145,25 @@ def offset_pose(pose: jax.Array, offset: jax.Array) -> jax.Array:
                           quaternion_multiply(euler_xyz_quaternion(offset[3:]), pose[3:])])
 
 
+PoseNoise = Callable[[jax.Array, jax.Array], jax.Array]   # (pose [7], rng) -> pose [7]
+
+
+def no_pose_noise(pose: jax.Array, rng: jax.Array) -> jax.Array:
+  del rng
+  return pose
+
+
 def rollout(database: VinnDatabase, sequence: TestSequence, mode: RolloutMode,
             action_scale: jax.Array, rng: jax.Array, k: int = 5,
-            noise: EvalNoise = EvalNoise()) -> jax.Array:
+            pose_noise: PoseNoise = no_pose_noise) -> jax.Array:
   """[T, 6] VINN actions generated along one sequence, a `lax.scan` over time.
 
   The hand follows its integrated action targets, so generating a_hat instead of the
   recorded a shifts it by action_scale * sum(a_hat - a) from the recorded pose: that is
   the "current state" of the closed loop; the recorded sensors are used as they are
   (seed 000, appendix H). Noise is observation noise: it perturbs the query, not the
-  state that the next step integrates from."""
+  state that the next step integrates from. In noisy modes the pose of step t is
+  `pose_noise(pose, fold_in(rng, t))`; the sensors' noise is in `sequence.noisy_*`."""
   tactile = jnp.where(mode.noisy, sequence.noisy_tactile, sequence.tactile)
   audio = jnp.where(mode.noisy, sequence.noisy_audio, sequence.audio)
   keys = [database.tactile, database.audio, database.pose]
@@ -160,9 +171,7 @@ def rollout(database: VinnDatabase, sequence: TestSequence, mode: RolloutMode,
   def step(offset, t):
     pose = jnp.where(mode.closed_loop, offset_pose(sequence.pose[t], offset * action_scale),
                      sequence.pose[t])
-    noisy = add_eval_noise({"ee_pose": pose}, jax.random.fold_in(rng, t), noise,
-                           pose_keys=("ee_pose",))["ee_pose"]
-    pose = jnp.where(mode.noisy, noisy, pose)
+    pose = jnp.where(mode.noisy, pose_noise(pose, jax.random.fold_in(rng, t)), pose)
     d, i = retrieval.knn_aggregate([tactile[t][None], audio[t][None], pose[None]], keys,
                                    mode.scales, k)
     action = retrieval.vinn_action(d, i, database.action)[0]
@@ -175,11 +184,12 @@ def rollout(database: VinnDatabase, sequence: TestSequence, mode: RolloutMode,
 
 def rollouts(database: VinnDatabase, sequences: TestSequence, modes: RolloutMode,
              action_scale: jax.Array, rng: jax.Array, k: int = 5,
-             noise: EvalNoise = EvalNoise()) -> jax.Array:
+             pose_noise: PoseNoise = no_pose_noise) -> jax.Array:
   """[V, B, T, 6] `rollout` vmapped over B sequences and V modes; sequence b draws its
   noise from fold_in(rng, b) in every mode."""
   seeds = jax.vmap(lambda b: jax.random.fold_in(rng, b))(jnp.arange(sequences.valid.shape[0]))
-  one = lambda sequence, mode, seed: rollout(database, sequence, mode, action_scale, seed, k, noise)
+  one = lambda sequence, mode, seed: rollout(database, sequence, mode, action_scale, seed, k,
+                                             pose_noise)
   per_sequence = jax.vmap(one, in_axes=(0, None, 0))
   return jax.vmap(per_sequence, in_axes=(None, 0, None))(sequences, modes, seeds)
 

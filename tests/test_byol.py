@@ -127,6 +127,13 @@ def test_byol_job_resumes_exactly_and_names_missing_audio(tmp_path):
   _, resumed = job.train_and_evaluate(cfg(tmp_path / "b", 2), progress=False)
   for a, b in zip(jax.tree.leaves(full), jax.tree.leaves(resumed)):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  # the params and the sample statistics travel together
+  online, stats = job.load_trained(str(tmp_path / "b"))
+  for a, b in zip(jax.tree.leaves(full.online), jax.tree.leaves(online)):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  samples = job.load_samples(cfg(tmp_path / "b", 2))
+  np.testing.assert_array_equal(stats.mean, samples.mean())
+  np.testing.assert_array_equal(stats.std, samples.std() + 1e-6)
   audio = byol_audio.get_config()
   audio.data_dir = str(tmp_path / "data")
   with pytest.raises(ValueError, match="missing key /observations/audio.*--set audio=true"):

@@ -1,4 +1,5 @@
-"""train.eval_retrieval and models.retrieval_eval: metrics against NumPy, the closed-loop
+"""train.eval_retrieval (with train.retrieval_evaluation and train.retrieval_report) and
+models.retrieval_eval: metrics against NumPy, the closed-loop
 VINN rollout against a plain Python loop, the ordering sentences, the errors a user meets
 and one tiny end-to-end run."""
 
@@ -17,6 +18,8 @@ from mjx_tactile.eval_noise import EvalNoise, add_eval_noise
 from models import retrieval
 from models import retrieval_eval as rev
 from train import eval_retrieval as job
+from train import retrieval_evaluation as evaluation
+from train import retrieval_report as report
 
 SCALE = {"position": 0.002, "rotation": 0.02}
 
@@ -127,7 +130,8 @@ def tiny_vinn():
   scale = jnp.asarray([0.002] * 3 + [0.02] * 3)
   noise = EvalNoise(position=0.01)
   rng_key = jax.random.PRNGKey(5)
-  actions = jax.jit(lambda d, s, md: rev.rollouts(d, s, md, scale, rng_key, 3, noise))(db, seqs, modes)
+  actions = jax.jit(lambda d, s, md: rev.rollouts(d, s, md, scale, rng_key, 3,
+                                                  evaluation.pose_noise(noise)))(db, seqs, modes)
   return db, seqs, modes, scale, noise, rng_key, np.asarray(actions)
 
 
@@ -197,24 +201,24 @@ def test_sequence_mse_normalises_translation_and_rotation_separately():
 
 def test_ordering_verdict_compares_pairs():
   seed = {"naive": 8.0, "no_masking": 6.5, "full": 6.0}
-  holds = job.ordering_verdict("m", seed, {"naive": 3.0, "no_masking": 2.0, "full": 1.0})
+  holds = report.ordering_verdict("m", seed, {"naive": 3.0, "no_masking": 2.0, "full": 1.0})
   assert "ordering holds in simulation (3 of 3 pairs" in holds
   assert "Ours (full) (1) < Ours (w/o masking) (2) < Naive state-action concatenation (3)" in holds
-  broken = job.ordering_verdict("m", seed, {"naive": 1.0, "no_masking": 2.0, "full": 3.0})
+  broken = report.ordering_verdict("m", seed, {"naive": 1.0, "no_masking": 2.0, "full": 3.0})
   assert "does not hold in simulation (0 of 3 pairs" in broken
-  partial = job.ordering_verdict("m", seed, {"naive": 3.0, "no_masking": 1.0, "full": 2.0})
+  partial = report.ordering_verdict("m", seed, {"naive": 3.0, "no_masking": 1.0, "full": 2.0})
   assert "does not hold in simulation (2 of 3 pairs" in partial
-  tied = job.ordering_verdict("m", seed, {"naive": 3.0, "no_masking": 1.0, "full": 1.0})
+  tied = report.ordering_verdict("m", seed, {"naive": 3.0, "no_masking": 1.0, "full": 1.0})
   assert "holds except for ties in simulation (2 of 3 pairs in the seed's order, 1 tied)" in tied
-  flat = job.ordering_verdict("m", seed, {"naive": 0.0, "no_masking": 0.0, "full": 0.0})
+  flat = report.ordering_verdict("m", seed, {"naive": 0.0, "no_masking": 0.0, "full": 0.0})
   assert "every variant ties" in flat and "cannot be tested" in flat
-  assert "fewer than two" in job.ordering_verdict("m", seed, {"full": 1.0})
+  assert "fewer than two" in report.ordering_verdict("m", seed, {"full": 1.0})
 
 
 def test_unknown_variant_names_the_field():
-  assert job.parse_variants("naive, full,tactile") == (["naive", "full"], ["tactile"])
+  assert evaluation.parse_variants("naive, full,tactile") == (["naive", "full"], ["tactile"])
   with pytest.raises(ValueError, match=r"config.variants: unknown variant\(s\) \['fulll'\]"):
-    job.parse_variants("naive,fulll")
+    evaluation.parse_variants("naive,fulll")
 
 
 # -- end to end -------------------------------------------------------------------------
@@ -286,12 +290,14 @@ def test_end_to_end_writes_report_results_and_plots(datasets, tmp_path):
   # the BYOL encoders saw only the database episodes
   assert sorted(os.listdir(tmp_path / "mimictouch_database")) == sorted(
       set(os.listdir(datasets[1])) - {"metadata.json"} - set(saved["mimictouch"]["test_files"]))
-  report = open(tmp_path / "report.md").read()
-  assert "| Naive state-action concatenation | " + f"{v['naive']['position_mm']['rmse']:.3f}" in report
-  assert "8.055 ± 6.776" in report and "| 0.62 |" in report
-  expected = job.ordering_verdict(
-      "Table 1 MSE", job.SEED_TABLE1, {m: e[f"tactile_audio/{m}"]["mse_mean"] for m in job.MODES})
-  assert expected in report and saved["verdicts"]["table1"] == expected
+  written = open(tmp_path / "report.md").read()
+  assert ("| Naive state-action concatenation | " + f"{v['naive']['position_mm']['rmse']:.3f}"
+          in written)
+  assert "8.055 ± 6.776" in written and "| 0.62 |" in written
+  expected = report.ordering_verdict(
+      "Table 1 MSE", report.SEED_TABLE1,
+      {m: e[f"tactile_audio/{m}"]["mse_mean"] for m in evaluation.MODES})
+  assert expected in written and saved["verdicts"]["table1"] == expected
 
 
 def test_bad_input_errors_name_the_field(datasets, tmp_path):

@@ -8,6 +8,8 @@ import pytest
 
 from configs import masked_encoder as config_file
 from mjx_tactile.datasets import episodes as ep
+from mjx_tactile.datasets import windows as window_files
+from models import trajectory_windows
 from train import masked_encoder as job
 
 
@@ -33,7 +35,7 @@ def _config(data, workdir, epochs):
   cfg = config_file.get_config()
   cfg.data_dir, cfg.workdir, cfg.epochs = str(data), str(workdir), epochs
   cfg.model.update(content_dim=24, spatial_dim=8, layers=1, heads=2, ffn_dim=32, window=4)
-  cfg.batch_size, cfg.log_every, cfg.checkpoint_every = 8, 2, 3
+  cfg.batch_size, cfg.log_every, cfg.checkpoint_every, cfg.validate_every = 8, 2, 3, 4
   cfg.learning_rate = 3e-3
   return cfg
 
@@ -60,6 +62,22 @@ def test_resume_is_bit_identical_and_loss_decreases(data, tmp_path):
   assert losses[-1] < losses[0]
   assert os.path.exists(tmp_path / "a" / "config.json")
   assert os.listdir(tmp_path / "a" / "tensorboard")
+  # the params and the normalisation they were trained with travel together
+  params, stats = job.load_trained(str(tmp_path / "b"))
+  for a, b in zip(jax.tree.leaves(state_full.params), jax.tree.leaves(params)):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  train_files, _ = job.split_episodes(ep.episode_files(str(data)), 0.8, 0)
+  want = trajectory_windows.normaliser(window_files.load_windows(train_files, 4, "left"))
+  assert list(stats) == list(want)
+  for k, (mean, std) in want.items():
+    assert stats[k][0].dtype == mean.dtype
+    np.testing.assert_array_equal(stats[k][0], mean)
+    np.testing.assert_array_equal(stats[k][1], std)
+  # the best checkpoint is that of the lowest logged validation loss, resumed or not
+  validated = {int(r.split(",")[0]): float(r.split(",")[3]) for r in rows[1:] if r.split(",")[3]}
+  assert sorted(validated) == list(range(4, 25, 4))
+  assert full["best_step"] == resumed["best_step"] == min(validated, key=validated.get)
+  assert full["best_val_loss"] == resumed["best_val_loss"] == min(validated.values())
 
 
 def test_checkpoint_of_another_config_is_refused(data, tmp_path):

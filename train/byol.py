@@ -3,9 +3,10 @@
   python -m train.byol --config=configs/byol_tactile.py [--config.epochs=20]
   python -m train.byol --config=configs/byol_audio.py
 
-Same run directory and exact resume as `train.masked_encoder`: params, target params,
-optimizer state and step are checkpointed; augmentation keys are functions of
-(seed, step) and the data order of (seed, epoch).
+A `train.supervised` run directory, with exact resume as `train.masked_encoder`: params,
+target params, optimizer state and step are checkpointed; augmentation keys are functions
+of (seed, step) and the data order of (seed, epoch). preprocessing.npz holds the mean and
+std of the samples, which BYOL-A normalises its inputs with (`load_trained`).
 """
 
 import os
@@ -20,8 +21,8 @@ from ml_collections import config_dict
 
 from mjx_tactile.datasets import episodes as episode_files
 from models import byol
-from train import data_parallel
-from train.run_directory import RunDirectory, finite_or_none
+from train import supervised
+from train.run_directory import finite_or_none
 
 FIXED_KEYS = ("modality", "model", "batch_size", "learning_rate", "seed", "pad")
 
@@ -56,37 +57,9 @@ def load_samples(config) -> np.ndarray:
   return x[..., None] / 255.0 if config.modality == "tactile" else x
 
 
-def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = None,
-                       progress: bool = True):
-  """Train (or resume); returns (final metrics, TrainState)."""
-  if config.modality not in ("tactile", "audio"):
-    raise ValueError(f"modality must be 'tactile' or 'audio', got {config.modality!r}")
-  t0 = time.perf_counter()
-  data = load_samples(config)
-  n = len(data)
-  batch_size = min(config.batch_size, n)
-  steps_per_epoch = n // batch_size
-  total_steps = steps_per_epoch * config.epochs
-  print(f"[byol] {config.modality}: {n} samples of {data.shape[1:]}, {total_steps} steps")
-  stats = byol.AudioStats(mean=jnp.asarray(data.mean()), std=jnp.asarray(data.std() + 1e-6))
-  model = byol.from_config(config.model)
-  views = (byol.tactile_views if config.modality == "tactile"
-           else lambda rng, x: byol.audio_views(rng, x, stats))
-  sample = views(jax.random.PRNGKey(0), jnp.asarray(data[:batch_size]))[0]
-  online = model.init(jax.random.PRNGKey(config.seed), sample)
-  tx = optax.adam(config.learning_rate)
-  state = TrainState(step=jnp.zeros((), jnp.int32), online=online, target=online,
-                     opt_state=tx.init(online))
-  run = RunDirectory(workdir or config.workdir, config, FIXED_KEYS, config.keep_checkpoints,
-                     columns=("epoch", "train_loss", "seconds"))
-  state, resumed = run.restore_or(state)
-  if resumed:
-    print(f"[byol] resumed from step {int(state.step)}")
-  mesh = data_parallel.data_mesh()
-  data_parallel.check_batch(batch_size, mesh)
-  state = data_parallel.replicate(state, mesh)
-  base = jax.random.PRNGKey(config.seed + 7)
-  decay = config.model.ema_decay
+def make_train_step(model: byol.BYOLNetwork, tx, views, seed: int, decay: float):
+  """The jitted BYOL step; `views(rng, batch) -> (view 1, view 2)`."""
+  base = jax.random.PRNGKey(seed + 7)
 
   @jax.jit
   def train_step(state: TrainState, batch: jax.Array):
@@ -99,27 +72,66 @@ def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = Non
                       target=byol.ema_update(state.target, online, decay),
                       opt_state=opt_state), loss
 
-  state, loss = run.train_epochs(
-      state, train_step,
-      lambda indices: data_parallel.shard_batch(jnp.asarray(data[indices]), mesh),
-      num_samples=n, batch_size=batch_size, total_steps=total_steps, config=config,
-      desc=f"byol {config.modality}", progress=progress, started=t0)
-  metrics = {"step": int(state.step), "train_loss": finite_or_none(loss), "seconds": time.perf_counter() - t0}
+  return train_step
+
+
+def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = None,
+                       progress: bool = True):
+  """Train (or resume); returns (final metrics, TrainState)."""
+  if config.modality not in ("tactile", "audio"):
+    raise ValueError(f"modality must be 'tactile' or 'audio', got {config.modality!r}")
+  t0 = time.perf_counter()
+  data = load_samples(config)
+  n = len(data)
+  batch_size = min(config.batch_size, n)
+  total_steps = n // batch_size * config.epochs
+  print(f"[byol] {config.modality}: {n} samples of {data.shape[1:]}, {total_steps} steps")
+  mean, std = data.mean(), data.std() + 1e-6
+  stats = byol.AudioStats(mean=jnp.asarray(mean), std=jnp.asarray(std))
+  model = byol.from_config(config.model)
+  views = (byol.tactile_views if config.modality == "tactile"
+           else lambda rng, x: byol.audio_views(rng, x, stats))
+  sample = views(jax.random.PRNGKey(0), jnp.asarray(data[:batch_size]))[0]
+  online = model.init(jax.random.PRNGKey(config.seed), sample)
+  tx = optax.adam(config.learning_rate)
+  state = TrainState(step=jnp.zeros((), jnp.int32), online=online, target=online,
+                     opt_state=tx.init(online))
+  run = supervised.open_run(workdir or config.workdir, config, FIXED_KEYS, validation=False)
+  supervised.save_preprocessing(run, {"mean": np.asarray(mean), "std": np.asarray(std)})
+  out = supervised.fit(
+      run, state, make_train_step(model, tx, views, config.seed, config.model.ema_decay),
+      lambda indices: jnp.asarray(data[indices]), num_samples=n, batch_size=batch_size,
+      total_steps=total_steps, config=config, job="byol", desc=f"byol {config.modality}",
+      progress=progress, started=t0)
+  metrics = {"step": int(out.state.step), "train_loss": finite_or_none(out.train_loss),
+             "seconds": time.perf_counter() - t0}
   run.write_json("final_metrics.json", metrics)
   run.close()
   print(f"[byol] done: {metrics}")
-  return metrics, state
+  return metrics, out.state
+
+
+def load_trained(workdir: str) -> tuple[dict, byol.AudioStats]:
+  """(online params, sample mean and std) of the BYOL run in `workdir`: its latest
+  checkpoint and the statistics BYOL-A normalised its inputs with (mean, std [])."""
+  _, state = supervised.restore_checkpoint(workdir)
+  saved = supervised.load_preprocessing(workdir)
+  return state["online"], byol.AudioStats(mean=saved["mean"], std=saved["std"])
 
 
 def main(argv):
+  """Trains `--config` (defined by whoever runs this: absl allows one `--config` per
+  process, and train.eval_retrieval imports this module)."""
   del argv
+  from absl import flags
+
   from train import distributed
   distributed.maybe_initialize()
-  train_and_evaluate(_CONFIG.value)
+  train_and_evaluate(flags.FLAGS.config)
 
 
 if __name__ == "__main__":
   from absl import app
   from ml_collections import config_flags
-  _CONFIG = config_flags.DEFINE_config_file("config", "configs/byol_tactile.py")
+  config_flags.DEFINE_config_file("config", "configs/byol_tactile.py")
   app.run(main)

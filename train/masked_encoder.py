@@ -2,10 +2,11 @@
 
   python -m train.masked_encoder --config=configs/masked_encoder.py --config.epochs=5
 
-The run directory (`config.workdir`) holds config.json, metrics.csv, TensorBoard events
-and orbax checkpoints. Rerunning with the same workdir resumes exactly: params, optimizer
-state and step are restored, the mask and dropout keys are functions of (seed, step), and
-the data order of (seed, epoch), so a resumed run equals an uninterrupted one bit for bit.
+The run directory (`config.workdir`) is a `train.supervised` one: config.json,
+metrics.csv, TensorBoard events, the latest and the best (validation loss) checkpoints,
+and preprocessing.npz, the per-stream normalisation the params were trained with
+(`load_trained` returns both). Rerunning with the same workdir resumes exactly: the mask
+and dropout keys are functions of (seed, step), the data order of (seed, epoch).
 """
 
 import os
@@ -22,11 +23,18 @@ from mjx_tactile.datasets import episodes as episode_files
 from mjx_tactile.datasets import windows as window_files
 from models import masked_trajectory_encoder as mte
 from models import trajectory_windows
-from train import data_parallel
-from train.run_directory import RunDirectory, finite_or_none
+from train import supervised
+from train.run_directory import finite_or_none
 
 FIXED_KEYS = ("model", "batch_size", "learning_rate", "seed", "pad", "train_fraction", "objective")
 OBJECTIVES = ("masked", "autoencoder")
+
+
+@struct.dataclass
+class TrainState:
+  step: jax.Array
+  params: dict
+  opt_state: optax.OptState
 
 
 def _masks(objective: str, rng, b: int, h: int, max_mask: float):
@@ -40,19 +48,14 @@ def _masks(objective: str, rng, b: int, h: int, max_mask: float):
   return mask, mask
 
 
-@struct.dataclass
-class TrainState:
-  step: jax.Array
-  params: dict
-  opt_state: optax.OptState
-
-
-def _split(files: list[str], fraction: float, seed: int) -> tuple[list[str], list[str]]:
+def split_episodes(files: list[str], fraction: float, seed: int) -> tuple[list[str], list[str]]:
+  """(train, validation) episode files: a `fraction` of them, drawn by `seed`, trains."""
   order = np.random.default_rng(seed).permutation(len(files))
   n_train = max(1, int(round(fraction * len(files))))
   if n_train >= len(files):
     raise ValueError(f"train_fraction {fraction} leaves no validation episode out of {len(files)}")
   return [files[i] for i in sorted(order[:n_train])], [files[i] for i in sorted(order[n_train:])]
+
 
 
 def make_train_step(model: mte.MaskedTrajectoryEncoder, tx, seed: int, max_mask: float,
@@ -90,85 +93,93 @@ def make_eval_step(model: mte.MaskedTrajectoryEncoder, seed: int, max_mask: floa
   return eval_step
 
 
-def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = None,
-                       progress: bool = True) -> dict:
-  """Train (or resume) in `workdir`; returns (final metrics, TrainState)."""
-  workdir = os.path.abspath(workdir or config.workdir)
-  t0 = time.perf_counter()
-  objective = config.get("objective", "masked")
-  if objective not in OBJECTIVES:   # before anything is loaded or written to the workdir
-    raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+def load_split_windows(config: config_dict.ConfigDict) -> tuple[dict, dict, int]:
+  """(train windows, validation windows, train episodes) of `config.data_dir`, split by
+  episode as `split_episodes` does."""
   if not os.path.isdir(config.data_dir):
     raise FileNotFoundError(
         f"no dataset at {config.data_dir}; create one with: python -m mjx_tactile.demos "
         f"--env PegInsertion --episodes 300 --out {config.data_dir}")
   files = episode_files.episode_files(config.data_dir)
   if len(files) < 2:
-    raise ValueError(f"{config.data_dir}: need at least 2 episodes (train and validation), got {len(files)}")
-  train_files, val_files = _split(files, config.train_fraction, config.seed)
+    raise ValueError(f"{config.data_dir}: need at least 2 episodes (train and validation), "
+                     f"got {len(files)}")
+  train_files, val_files = split_episodes(files, config.train_fraction, config.seed)
   window = config.model.window
-  train = window_files.load_windows(train_files, window, config.pad)
-  val = window_files.load_windows(val_files, window, config.pad)
+  return (window_files.load_windows(train_files, window, config.pad),
+          window_files.load_windows(val_files, window, config.pad), len(train_files))
+
+
+def train_and_evaluate(config: config_dict.ConfigDict, workdir: str | None = None,
+                       progress: bool = True):
+  """Train (or resume) in `workdir` (default `config.workdir`); returns (final metrics,
+  TrainState)."""
+  workdir = os.path.abspath(workdir or config.workdir)
+  t0 = time.perf_counter()
+  objective = config.get("objective", "masked")
+  if objective not in OBJECTIVES:   # before anything is loaded or written to the workdir
+    raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+  train, val, n_files = load_split_windows(config)
   stats = trajectory_windows.normaliser(train)
-  n_train = len(train["episode"])
+  n_train, n_val = len(train["episode"]), len(val["episode"])
   batch_size = min(config.batch_size, n_train)
-  steps_per_epoch = n_train // batch_size
-  total_steps = steps_per_epoch * config.epochs
-  print(f"[masked_encoder] {len(train_files)} train / {len(val_files)} val episodes, "
-        f"{n_train} train windows of {window}, {steps_per_epoch} steps per epoch, "
-        f"{total_steps} steps ({time.perf_counter() - t0:.1f} s to load)")
+  total_steps = n_train // batch_size * config.epochs
+  print(f"[masked_encoder] {n_files} train episodes, {n_train} train / {n_val} val windows of "
+        f"{config.model.window}, {total_steps} steps ({time.perf_counter() - t0:.1f} s to load)")
 
   model = mte.from_config(config.model)
   tx = optax.adam(config.learning_rate)
   sample = trajectory_windows.as_batch(train, np.arange(batch_size), stats)
-  params = model.init(jax.random.PRNGKey(config.seed), sample, mte.query_mask(batch_size, window))
+  params = model.init(jax.random.PRNGKey(config.seed), sample,
+                      mte.query_mask(batch_size, config.model.window))
   state = TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=tx.init(params))
-
-  run = RunDirectory(workdir, config, fixed=FIXED_KEYS, keep=config.keep_checkpoints,
-                     columns=("epoch", "train_loss", "val_loss", "seconds"))
-  state, resumed = run.restore_or(state)
-  if resumed:
-    print(f"[masked_encoder] resumed from step {int(state.step)}")
-  mesh = data_parallel.data_mesh()
-  data_parallel.check_batch(batch_size, mesh)
-  state = data_parallel.replicate(state, mesh)
-  train_step = make_train_step(model, tx, config.seed, config.model.max_mask_ratio, objective)
   eval_step = make_eval_step(model, config.seed, config.model.max_mask_ratio, objective)
 
-  def validate(params) -> float:
-    n_val = len(val["episode"])
-    losses = [float(eval_step(params, trajectory_windows.as_batch(
+  def validate(state) -> float:
+    return float(np.mean([float(eval_step(state.params, trajectory_windows.as_batch(
         val, np.arange(s, min(s + batch_size, n_val)), stats), s))
-        for s in range(0, n_val, batch_size)]
-    return float(np.mean(losses))
+        for s in range(0, n_val, batch_size)]))
 
-  def periodic_val_loss(state, done) -> dict:
-    due = done == total_steps or done % (config.log_every * 10) == 0
-    return {"val_loss": validate(state.params) if due else ""}
-
-  state, loss = run.train_epochs(
-      state, train_step,
-      lambda indices: data_parallel.shard_batch(
-          trajectory_windows.as_batch(train, indices, stats), mesh),
+  run = supervised.open_run(workdir, config, FIXED_KEYS, validation=True)
+  supervised.save_preprocessing(run, {f"{k}.{part}": v for k, (mean, std) in stats.items()
+                                      for part, v in (("mean", mean), ("std", std))})
+  out = supervised.fit(
+      run, state, make_train_step(model, tx, config.seed, config.model.max_mask_ratio, objective),
+      lambda indices: trajectory_windows.as_batch(train, indices, stats),
       num_samples=n_train, batch_size=batch_size, total_steps=total_steps, config=config,
-      desc="masked encoder", progress=progress, extra_scalars=periodic_val_loss, started=t0)
-  metrics = {"step": int(state.step), "train_loss": finite_or_none(loss), "val_loss": validate(state.params),
-             "seconds": time.perf_counter() - t0}
+      validate=validate, job="masked_encoder", desc="masked encoder", progress=progress,
+      started=t0)
+  metrics = {"step": int(out.state.step), "train_loss": finite_or_none(out.train_loss),
+             "val_loss": out.val_loss, "best_step": out.best_step,
+             "best_val_loss": out.best_val_loss, "seconds": time.perf_counter() - t0}
   run.write_json("final_metrics.json", metrics)
   run.close()
   print(f"[masked_encoder] done: {metrics}")
-  return metrics, state
+  return metrics, out.state
+
+
+def load_trained(workdir: str, which: str = "latest") -> tuple[dict, dict]:
+  """(params, stats) of the run in `workdir`: the encoder params of its latest (or, with
+  which="best", its lowest-validation-loss) checkpoint and the normalisation they were
+  trained with, stream -> (mean [...], std [...]) as `trajectory_windows.normaliser` gives."""
+  _, state = supervised.restore_checkpoint(workdir, which)
+  saved = supervised.load_preprocessing(workdir)
+  return state["params"], {k: (saved[f"{k}.mean"], saved[f"{k}.std"]) for k in window_files.STREAMS}
 
 
 def main(argv):
+  """Trains `--config` (defined by whoever runs this: absl allows one `--config` per
+  process, and train.residual and train.eval_retrieval import this module)."""
   del argv
+  from absl import flags
+
   from train import distributed
   distributed.maybe_initialize()
-  train_and_evaluate(_CONFIG.value)
+  train_and_evaluate(flags.FLAGS.config)
 
 
 if __name__ == "__main__":
   from absl import app
   from ml_collections import config_flags
-  _CONFIG = config_flags.DEFINE_config_file("config", "configs/masked_encoder.py")
+  config_flags.DEFINE_config_file("config", "configs/masked_encoder.py")
   app.run(main)
