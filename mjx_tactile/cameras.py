@@ -128,7 +128,12 @@ def make_camera(model: mujoco.MjModel, camera: str | int, width: int, height: in
 
 def render(cam: RayCamera, m: mjx.Model, d: mjx.Data) -> CameraImage:
   """Depth [H, W] and segmentation [H, W] of one scene, posed by `d` (after mjx.forward
-  or mjx.step, which fill cam_xpos, cam_xmat and the geom poses)."""
+  or mjx.step, which fill cam_xpos, cam_xmat and the geom poses).
+
+  `m` is mjx.put_model of the MjModel the camera was made from; its traced fields (geom
+  sizes, rgba) may be randomised. Each ray tests every geom and every mesh triangle, so a
+  call costs H * W * (ngeom + mesh faces) intersections.
+  """
   m = _with_material_row(m)
   origin = d.cam_xpos[cam.cam_id]
   dirs = cam.ray_dirs @ d.cam_xmat[cam.cam_id].T                    # [H * W, 3] world
