@@ -9,6 +9,7 @@ import pytest
 from mjx_tactile import demos
 from mjx_tactile import embodiment as embodiments
 from mjx_tactile.datasets import episodes as ep
+from mjx_tactile.datasets import manifest
 from mjx_tactile.datasets import recording
 
 SHORT = {"episode_length": 120}
@@ -26,7 +27,8 @@ def robot_dataset(tmp_path_factory):
 def test_expert_succeeds_with_zero_uncertainty(robot_dataset):
   out, summary = robot_dataset
   assert summary["success_rate"] >= 0.75
-  assert ep.validate_dataset(out) == []
+  assert manifest.validate_dataset(out) == []
+  assert len(manifest.check_dataset(out)) == summary["episodes"] == 4
   for path in ep.episode_files(out):
     arrays, attrs = ep.read_episode(path)
     phase = arrays["phase"]
@@ -76,6 +78,15 @@ def test_validate_cli_reports_every_problem(robot_dataset, tmp_path, capsys):
   assert "lists episode_00002.hdf5, which is missing" in printed
   with pytest.raises(SystemExit):
     demos.main(["--episodes", "2"])   # no --out
+
+
+def test_generating_into_an_existing_dataset_is_refused_before_the_env_is_built(robot_dataset):
+  out, _ = robot_dataset
+  before = manifest.check_dataset(out)
+  with pytest.raises(demos.OutError, match="already holds a complete dataset .*--append.*--overwrite"):
+    demos.generate("PegInsertion", 2, "robot", out, batch=2, seed=8, overrides=SHORT,
+                   expert_overrides=EXACT, progress=False)
+  assert manifest.check_dataset(out) == before   # nothing overwritten, nothing mixed in
 
 
 def test_tracking_noise_and_held_tactile_frames():

@@ -1,4 +1,5 @@
-"""Episode files: round trip, every corrupt-file case, atomic writes, the index."""
+"""Episode files: round trip, every corrupt-file case, atomic writes, the index
+(dataset manifests: tests/test_dataset_manifest.py)."""
 
 import json
 import os
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 
 from mjx_tactile.datasets import episodes as ep
+from mjx_tactile.datasets import manifest
 
 
 def _episode(t=12, rng=None):
@@ -108,18 +110,21 @@ def test_index_statistics_and_validation(tmp_path):
   np.testing.assert_allclose(index["stats"]["observations/ft"]["std"], ft.std(0), atol=1e-12)
   with open(tmp_path / "metadata.json") as f:
     assert json.load(f)["layouts"]["left"]["rows"] == 3
-  assert ep.validate_dataset(str(tmp_path)) == []
+  manifest.write_manifest(str(tmp_path))
+  assert manifest.validate_dataset(str(tmp_path)) == []
   # every problem is reported, not only the first
   os.remove(tmp_path / "episode_001.hdf5")
   bad = dict(eps[0])
   bad["observations/ft"] = bad["observations/ft"].copy()
   bad["observations/ft"][0, 0] = np.inf
   ep.write_episode(str(tmp_path / "episode_002.hdf5"), bad, ATTRS)
-  problems = ep.validate_dataset(str(tmp_path))
+  problems = manifest.validate_dataset(str(tmp_path))
   assert any("lists episode_001.hdf5, which is missing" in p for p in problems)
   assert any("does not list episode_002.hdf5" in p for p in problems)
   assert any("episode_002.hdf5: /observations/ft holds NaN" in p for p in problems)
-  assert ep.validate_dataset(str(tmp_path / "nope")) == [f"{tmp_path / 'nope'}: no such dataset directory"]
+  assert any("episode_002.hdf5: an episode file" in p for p in problems)   # the manifest's view
+  assert manifest.validate_dataset(str(tmp_path / "nope")) == [
+      f"{tmp_path / 'nope'}: no such dataset directory"]
 
 
 def test_lerobot_export_round_trips(tmp_path):
@@ -130,6 +135,7 @@ def test_lerobot_export_round_trips(tmp_path):
   src = tmp_path / "src"
   for i, e in enumerate(eps):
     ep.write_episode(str(src / f"episode_{i:03d}.hdf5"), e, dict(ATTRS, success=bool(i)))
+  manifest.write_manifest(str(src))
   out = tmp_path / "lerobot"
   info = lerobot.export(str(src), str(out))
   assert info["codebase_version"] == "v3.0" and info["total_frames"] == 13

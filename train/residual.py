@@ -52,8 +52,10 @@ def check_override_keys(argv: list[str], config: config_dict.ConfigDict) -> None
 
 
 def ensure_demos(cfg: config_dict.ConfigDict, audio: bool, progress: bool = True) -> str:
-  """The demonstrations in `cfg.demos.dir`, generated when absent; returns the command
-  that makes them."""
+  """The complete demonstrations in `cfg.demos.dir`, generated when absent; returns the
+  command that makes them. An interrupted or changed dataset, or one made with another
+  `demos.episodes` or `demos.embodiment`, is refused before any compute."""
+  from mjx_tactile.datasets import manifest
   d = cfg.demos
   command = (f"python -m mjx_tactile.demos --env PegInsertion --embodiment {d.embodiment} "
              f"--episodes {d.episodes} --batch {d.batch} --out {d.dir}"
@@ -65,6 +67,14 @@ def ensure_demos(cfg: config_dict.ConfigDict, audio: bool, progress: bool = True
     print(f"[residual] generating {d.episodes} demonstrations: {command}")
     demos_cli.generate("PegInsertion", d.episodes, d.embodiment, d.dir, d.batch, cfg.seed,
                        {"audio": True} if audio else {}, {}, progress=progress)
+  manifest.check_dataset(d.dir)
+  plan = manifest.read_plan(d.dir) or {}
+  differ = [f"demos.{k}: dataset {plan[k]!r}, config {want!r}"
+            for k, want in (("episodes", d.episodes), ("embodiment", d.embodiment))
+            if k in plan and plan[k] != want]
+  if differ:
+    raise ValueError(f"{d.dir} was made with other settings ({'; '.join(differ)}); set "
+                     f"demos.dir to a new directory, or regenerate it with: {command} --overwrite")
   return command
 
 

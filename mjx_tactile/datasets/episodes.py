@@ -11,10 +11,12 @@
   /action                         [T, 6]   delta end-effector pose, env units [-1, 1]
   /phase                          [T]      expert phase (0 approach, 1 contact, 2 align, 3 insert)
   attrs: scene, config (JSON), embodiment, seed, success, fps
+         (recorded by mjx_tactile.demos also: episode_index, hole_pos (JSON [3]), tactile_fps)
 
-Writes are atomic (a temporary file, then a rename). Reading checks every key, the stream
-lengths and NaNs, and raises `EpisodeError` naming the file and the key; it never drops
-or pads an episode.
+Writes are atomic (a temporary file, then a rename). Reading checks every key, every
+attribute, the per-step shapes, the stream lengths and NaNs, and raises `EpisodeError`
+naming the file and the key; it never drops or pads an episode. Whether a directory of
+episodes is a complete dataset is `mjx_tactile.datasets.manifest`'s question.
 """
 
 import json
@@ -56,6 +58,12 @@ def write_episode(path: str, episode: dict[str, Any], attrs: dict[str, Any]) -> 
       f.attrs[key] = json.dumps(value) if isinstance(value, (dict, list)) else value
 
 
+# Per-step shape of every key the layout fixes; None: a width the env declares.
+LAYOUT = {"observations/qpos": (None,), "observations/ee_pose": (7,),
+          "observations/gripper_pose": (7,), "observations/ft": (6,), "action": (6,),
+          "phase": ()}
+
+
 def _collect(f: h5py.File) -> dict[str, np.ndarray]:
   out = {}
   def visit(name, obj):
@@ -65,36 +73,119 @@ def _collect(f: h5py.File) -> dict[str, np.ndarray]:
   return out
 
 
-def episode_problems(path: str) -> list[str]:
-  """Every problem of the episode file at `path`, each naming the file and the key."""
+def _why(e: Exception) -> str:
+  return f"{type(e).__name__}: {e}"
+
+
+def _read_arrays(f: h5py.File, path: str) -> tuple[dict[str, np.ndarray], list[str]]:
+  """Every readable array of `f`, and one problem per key that cannot be read."""
+  names = []
+  try:
+    f.visititems(lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) else None)
+  except Exception as e:   # h5py raises RuntimeError, OSError, KeyError... on corrupt files
+    return {}, [f"{path}: corrupt or truncated file, its keys cannot be listed ({_why(e)})"]
+  arrays, problems = {}, []
+  for name in names:
+    try:
+      arrays[name] = f[name][()]
+    except Exception as e:   # as above: zeroed or cut chunks fail in many ways
+      problems.append(f"{path}: /{name} is unreadable, corrupt or truncated ({_why(e)})")
+  return arrays, problems
+
+
+def _attr_problem(key: str, value: Any) -> str | None:
+  """What is wrong with attribute `key`, or None."""
+  number = (int, float, np.integer, np.floating)
+  if key == "config":
+    try:
+      ok = isinstance(value, str) and isinstance(json.loads(value), dict)
+    except ValueError:
+      ok = False
+    return None if ok else f"must be a JSON object, got {str(value)[:40]!r}"
+  if key == "hole_pos":
+    try:
+      hole = np.asarray(json.loads(value) if isinstance(value, str) else value, float)
+      ok = hole.shape == (3,) and bool(np.all(np.isfinite(hole)))
+    except (ValueError, TypeError):
+      ok = False
+    return None if ok else f"must be 3 finite numbers (m), got {str(value)[:40]!r}"
+  if key == "success":
+    return None if isinstance(value, (bool, np.bool_)) else f"must be a bool, got {value!r}"
+  if key in ("fps", "tactile_fps"):
+    ok = isinstance(value, number) and not isinstance(value, (bool, np.bool_)) and value > 0
+    return None if ok else f"must be a number > 0, got {value!r}"
+  if key in ("seed", "episode_index"):
+    ok = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+    return None if ok and value >= 0 else f"must be an integer >= 0, got {value!r}"
+  if key in ("scene", "embodiment"):
+    return None if isinstance(value, str) and value else f"must be a name, got {value!r}"
+  return None
+
+
+def _shape_problems(path: str, arrays: dict[str, np.ndarray],
+                    shapes: dict[str, list[int]] | None, unreadable: list[str]) -> list[str]:
+  """Per-step shapes against the layout, and against the env's declared `shapes`; keys
+  already reported in `unreadable` are not reported missing."""
+  problems = []
+  for key, value in sorted(arrays.items()):
+    step = tuple(value.shape[1:])
+    want = LAYOUT.get(key)
+    if key.startswith("observations/tactile/"):
+      want = (None, len(TACTILE_CHANNELS))
+    if shapes and key in shapes:
+      want = tuple(shapes[key])
+    if value.ndim == 0 or (want is not None and (len(step) != len(want) or any(
+        w is not None and w != s for w, s in zip(want, step)))):
+      expected = "[T" + "".join(f", {'*' if w is None else w}" for w in (want or ())) + "]"
+      problems.append(f"{path}: /{key} has shape {list(value.shape)}, expected {expected}")
+  for key in sorted(set(shapes or ()) - set(arrays)):
+    if key not in REQUIRED and not any(p.startswith(f"{path}: /{key} ") for p in unreadable):
+      problems.append(f"{path}: missing key /{key} (the dataset's env declares it)")
+  return problems
+
+
+def episode_problems(path: str, shapes: dict[str, list[int]] | None = None,
+                     required_attrs: tuple[str, ...] = REQUIRED_ATTRS,
+                     length: int | None = None) -> list[str]:
+  """Every problem of the episode file at `path`, each naming the file and the key; never
+  raises. `shapes`: declared per-step shapes by key; `length`: the steps its index says."""
   try:
     f = h5py.File(path, "r")
-  except (OSError, ValueError) as e:
-    return [f"{path}: not a readable HDF5 file ({e})"]
-  problems = []
+  except Exception as e:   # h5py raises OSError, RuntimeError, ValueError... on corrupt files
+    return [f"{path}: not a readable HDF5 file ({_why(e)})"]
   with f:
-    try:
-      arrays = _collect(f)
-    except (OSError, ValueError, KeyError) as e:
-      return [f"{path}: corrupt or truncated data ({e})"]
+    arrays, problems = _read_arrays(f, path)
+    if problems and not arrays:
+      return problems
     for key in REQUIRED:
-      if key not in arrays:
+      if key not in arrays and not any(p.startswith(f"{path}: /{key} ") for p in problems):
         problems.append(f"{path}: missing key /{key}")
-    for key in REQUIRED_ATTRS:
-      if key not in f.attrs:
-        problems.append(f"{path}: missing attribute {key!r}")
-    if not any(k.startswith("observations/tactile/") for k in arrays):
-      problems.append(f"{path}: missing key /observations/tactile/<pad>")
-    lengths = {k: len(v) for k, v in arrays.items()}
-    if "action" in lengths:
-      t = lengths["action"]
-      for key, n in sorted(lengths.items()):
-        if n != t:
-          problems.append(f"{path}: /{key} has {n} steps but /action has {t}")
-    for key, value in sorted(arrays.items()):
-      if np.issubdtype(value.dtype, np.floating) and not np.all(np.isfinite(value)):
-        bad = int(np.argmax(~np.isfinite(value).reshape(len(value), -1).all(axis=1)))
-        problems.append(f"{path}: /{key} holds NaN or inf (first at step {bad})")
+    for key in required_attrs:
+      try:
+        present = key in f.attrs
+        value = f.attrs[key] if present else None
+      except Exception as e:   # as above
+        problems.append(f"{path}: attribute {key!r} is unreadable ({_why(e)})")
+        continue
+      why = _attr_problem(key, value) if present else "missing"
+      if why:
+        problems.append(f"{path}: attribute {key!r} {why}" if present
+                        else f"{path}: missing attribute {key!r}")
+  if not any(k.startswith("observations/tactile/") for k in arrays):
+    problems.append(f"{path}: missing key /observations/tactile/<pad>")
+  problems += _shape_problems(path, arrays, shapes, problems)
+  lengths = {k: len(v) for k, v in arrays.items() if v.ndim}
+  if "action" in lengths:
+    t = lengths["action"]
+    for key, n in sorted(lengths.items()):
+      if n != t:
+        problems.append(f"{path}: /{key} has {n} steps but /action has {t}")
+    if length is not None and t != length:
+      problems.append(f"{path}: /action has {t} steps but the manifest says {length}")
+  for key, value in sorted(arrays.items()):
+    if np.issubdtype(value.dtype, np.floating) and value.ndim and not np.all(np.isfinite(value)):
+      bad = int(np.argmax(~np.isfinite(value).reshape(len(value), -1).all(axis=1)))
+      problems.append(f"{path}: /{key} holds NaN or inf (first at step {bad})")
   return problems
 
 
@@ -150,30 +241,3 @@ def write_index(directory: str, layouts: dict[str, Any]) -> dict[str, Any]:
            "layouts": layouts, "stats": stats}
   write_json(os.path.join(directory, "metadata.json"), index)
   return index
-
-
-def validate_dataset(directory: str) -> list[str]:
-  """Every problem of the dataset in `directory` (empty list: valid)."""
-  try:
-    files = episode_files(directory)
-  except EpisodeError as e:
-    return [str(e)]
-  if not files:
-    return [f"{directory}: no episode files (*.hdf5)"]
-  problems = [p for path in files for p in episode_problems(path)]
-  meta = os.path.join(directory, "metadata.json")
-  if not os.path.exists(meta):
-    problems.append(f"{meta}: missing dataset index")
-  else:
-    try:
-      with open(meta) as f:
-        index = json.load(f)
-      listed = {e["file"]: e["length"] for e in index["episodes"]}
-    except (ValueError, KeyError) as e:
-      return problems + [f"{meta}: unreadable index ({e})"]
-    names = {os.path.basename(p) for p in files}
-    for name in sorted(set(listed) - names):
-      problems.append(f"{meta}: lists {name}, which is missing")
-    for name in sorted(names - set(listed)):
-      problems.append(f"{meta}: does not list {name}")
-  return problems

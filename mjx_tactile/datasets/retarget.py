@@ -15,6 +15,7 @@ from flax import struct
 
 from mjx_tactile import embodiment as embodiments
 from mjx_tactile.datasets import episodes as episode_files
+from mjx_tactile.datasets import manifest
 from mjx_tactile.datasets import processing
 from mjx_tactile.datasets import replay
 
@@ -83,10 +84,9 @@ def robot_rate_episode(arrays: dict, attrs: dict, ctrl_dt: float, action_scale: 
 
 
 def load_robot_rate(directory: str, ctrl_dt: float, action_scale: float, robot_name: str = "robot", successful_only: bool = True) -> RobotRateDemos:
-  """Every (successful) episode of `directory`, on the robot grid, padded to one length."""
-  files = episode_files.episode_files(directory)
-  if not files:
-    raise FileNotFoundError(f"{directory}: no episode_*.hdf5 files")
+  """Every (successful) episode of the complete dataset in `directory` (its manifest is
+  checked first), on the robot grid, padded to one length."""
+  files = manifest.check_dataset(directory)
   robot = embodiments.get(robot_name)
   episodes, hole, success = [], [], []
   for path in files:
@@ -117,7 +117,8 @@ def load_robot_rate(directory: str, ctrl_dt: float, action_scale: float, robot_n
 
 
 def write_robot_rate_dataset(demos: RobotRateDemos, directory: str, fps: float) -> list[str]:
-  """One episode file per demonstration, in the layout `train.masked_encoder` reads."""
+  """One episode file per demonstration, in the layout `train.masked_encoder` reads, and
+  the manifest that makes them a dataset."""
   paths = []
   for d, n in enumerate(demos.length):
     tactile = {p: np.concatenate([np.zeros(demos.tactile[d, :n, i, :, :1].shape),
@@ -133,4 +134,5 @@ def write_robot_rate_dataset(demos: RobotRateDemos, directory: str, fps: float) 
     path = os.path.join(directory, f"episode_{d:05d}.hdf5")
     episode_files.write_episode(path, episode, attrs)
     paths.append(path)
+  manifest.write_manifest(directory, paths)
   return paths

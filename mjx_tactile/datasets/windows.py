@@ -9,6 +9,7 @@ arm [W, H, 7], gripper [W, H, 7]. W windows, H window length.
 import numpy as np
 
 from mjx_tactile.datasets import episodes as episode_files
+from mjx_tactile.datasets import manifest
 from mjx_tactile.datasets import retarget
 
 STREAMS = ("taxels", "action", "ft", "arm", "gripper")
@@ -16,7 +17,9 @@ STREAMS = ("taxels", "action", "ft", "arm", "gripper")
 
 def load_windows(files: list[str], window: int, pad: str) -> dict[str, np.ndarray]:
   """Every length-`window` slice of every episode: taxels [W, H, 9, 3] (the pad's forces),
-  action [W, H, 6], ft [W, H, 6], arm [W, H, 7], gripper [W, H, 7], episode [W]."""
+  action [W, H, 6], ft [W, H, 6], arm [W, H, 7], gripper [W, H, 7], episode [W]. The
+  files' datasets are checked against their manifests first."""
+  manifest.check_files(files)
   out = {k: [] for k in ("taxels", "action", "ft", "arm", "gripper", "episode")}
   for e, path in enumerate(files):
     arrays, _ = episode_files.read_episode(path)

@@ -1,0 +1,317 @@
+"""mjx_tactile.demos under bad input and interruption: an existing --out is refused unless
+a flag says what to do, Ctrl-C and SIGKILL leave a dataset that is complete or refused by
+every loader, user errors are one line without a traceback.
+
+The fast tests replace the jitted expert rollout by synthetic episodes of the env's declared
+shapes, so that they exercise the real generate() bookkeeping without a compile; the kill
+test (slow) runs the real CLI in a subprocess."""
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from mjx_tactile import compilation_cache, demos
+from mjx_tactile.datasets import episodes as ep
+from mjx_tactile.datasets import manifest, retarget, windows
+
+TINY = ["--set", "episode_length=10", "ctrl_dt=0.1"]
+
+
+@pytest.fixture
+def fake_rollout(monkeypatch):
+  """generate() with synthetic episodes (seed- and index-dependent) instead of the jitted
+  expert; `interrupt_at` (a list) raises KeyboardInterrupt on writing that episode index."""
+  interrupt_at = []
+  monkeypatch.setattr(compilation_cache, "enable", lambda *a, **k: "")
+
+  class Run:
+    def lower(self, keys):
+      return self
+
+    def compile(self):
+      return lambda keys: None
+
+  monkeypatch.setattr(demos.expert, "make_run", lambda env, cfg, steps: Run())
+
+  def episodes(demo, env, body, first, seed, config):
+    shapes = demos.declared_shapes(env)
+    for index in range(first, first + 64):
+      rng = np.random.default_rng([seed, index])
+      t = 12 + index % 3
+      episode = {"observations/tactile": {}, "observations/tactile_image": {}}
+      for key, shape in shapes.items():
+        value = rng.normal(size=(t, *shape))
+        if key == "phase":
+          value = np.zeros(t, np.int32)
+        if key.startswith("observations/tactile_image/"):
+          value = rng.integers(0, 255, (t, *shape), dtype=np.uint8)
+        group, _, pad = key.rpartition("/")
+        if group in episode:
+          episode[group][pad] = value
+        else:
+          episode[key] = value
+      attrs = {"scene": "PegInsertion", "config": config, "embodiment": body.name,
+               "seed": int(seed), "episode_index": index, "success": bool(index % 2 == 0),
+               "fps": 10.0, "tactile_fps": 10.0, "hole_pos": [0.004, 0.0, 0.0]}
+      yield episode, attrs
+
+  monkeypatch.setattr(demos.recording, "episodes_from_demonstrations", episodes)
+  write = ep.write_episode
+
+  def write_or_interrupt(path, episode, attrs):
+    if attrs["episode_index"] in interrupt_at:
+      raise KeyboardInterrupt
+    write(path, episode, attrs)
+
+  monkeypatch.setattr(demos.episode_files, "write_episode", write_or_interrupt)
+  return interrupt_at
+
+
+def _cli(capsys, *args):
+  code = demos.main([*args, *TINY])
+  captured = capsys.readouterr()
+  return code, captured.out, captured.err
+
+
+def _assert_refused_by_every_loader(directory, match):
+  with pytest.raises(manifest.DatasetError, match=match):
+    manifest.check_dataset(directory)
+  with pytest.raises(manifest.DatasetError, match=match):
+    retarget.load_robot_rate(directory, ctrl_dt=0.2, action_scale=0.002, successful_only=False)
+  files = ep.episode_files(directory) if os.path.isdir(directory) else []
+  if files:
+    with pytest.raises(manifest.DatasetError, match=match):
+      windows.load_windows(files, 4, "left")
+  assert manifest.validate_dataset(directory) != []
+
+
+def _assert_complete(directory, episodes):
+  files = manifest.check_dataset(directory)
+  assert len(files) == episodes
+  assert manifest.validate_dataset(directory) == []
+  index = json.load(open(os.path.join(directory, "metadata.json")))
+  summary = json.load(open(os.path.join(directory, "summary.json")))
+  assert index["num_episodes"] == summary["episodes"] == episodes
+  demos_ = retarget.load_robot_rate(directory, ctrl_dt=0.2, action_scale=0.002,
+                                    successful_only=False)
+  assert len(demos_.length) == episodes
+  assert windows.load_windows(files, 4, "left")["episode"].max() == episodes - 1
+
+
+def test_an_existing_dataset_is_refused_unless_a_flag_says_what_to_do(tmp_path, capsys,
+                                                                     fake_rollout):
+  out = str(tmp_path / "d")
+  assert _cli(capsys, "--out", out, "--episodes", "3", "--batch", "2", "--seed", "1")[0] == 0
+  _assert_complete(out, 3)
+  before = json.load(open(os.path.join(out, manifest.MANIFEST)))
+  code, _, err = _cli(capsys, "--out", out, "--episodes", "2", "--seed", "2")
+  assert code == 2 and "already holds a complete dataset (3 episodes)" in err
+  assert "--append" in err and "--overwrite" in err and "Traceback" not in err
+  assert json.load(open(os.path.join(out, manifest.MANIFEST))) == before   # untouched
+  # --overwrite with another seed and fewer episodes: no stale episode of seed 1 stays
+  assert _cli(capsys, "--out", out, "--episodes", "2", "--seed", "2", "--overwrite")[0] == 0
+  _assert_complete(out, 2)
+  assert not os.path.exists(os.path.join(out, "episode_00002.hdf5"))
+  assert all(ep.read_episode(f)[1]["seed"] == 2 for f in ep.episode_files(out))
+  # --append keeps the settings: episodes 2 and 3 follow, with the same seed
+  code, _, err = _cli(capsys, "--out", out, "--append", "--episodes", "2", "--seed", "5")
+  assert code == 2 and "seed: dataset 2, asked 5" in err
+  assert _cli(capsys, "--out", out, "--append", "--episodes", "2")[0] == 0
+  _assert_complete(out, 4)
+  assert [ep.read_episode(f)[1]["episode_index"] for f in ep.episode_files(out)] == [0, 1, 2, 3]
+  assert json.load(open(os.path.join(out, "summary.json")))["generated"] == 2
+
+
+def test_ctrl_c_keeps_what_was_written_says_how_to_resume_and_resume_finishes(
+    tmp_path, capsys, fake_rollout):
+  out = str(tmp_path / "d")
+  fake_rollout.append(2)
+  code, _, err = _cli(capsys, "--out", out, "--episodes", "4", "--batch", "1")
+  assert code == 130 and "Traceback" not in err
+  assert err.strip().splitlines()[-1] == (
+      f"interrupted: 2 of 4 episodes kept in {out}, which has no manifest.json and is refused "
+      f"by every loader until resumed: python -m mjx_tactile.demos --out {out} --resume")
+  _assert_refused_by_every_loader(out, "resume it with: python -m mjx_tactile.demos --out")
+  code, _, err = _cli(capsys, "--out", out, "--episodes", "4")
+  assert code == 2 and "--resume" in err
+  fake_rollout.clear()
+  code, _, err = _cli(capsys, "--out", out, "--resume")
+  assert code == 0 and "2 of 4 episodes in" in err and "making 2" in err
+  _assert_complete(out, 4)
+  code, _, err = _cli(capsys, "--out", out, "--resume")   # complete: nothing to do
+  assert code == 0 and "nothing to resume" in err
+  code, _, err = _cli(capsys, "--out", out, "--resume", "--episodes", "6")
+  assert code == 2 and "--resume makes the 4 episodes" in err and "then --append" in err
+
+
+def test_temporary_files_of_a_killed_write_are_removed_on_start_and_reported(
+    tmp_path, capsys, fake_rollout):
+  out = str(tmp_path / "d")
+  fake_rollout.append(1)
+  _cli(capsys, "--out", out, "--episodes", "3", "--batch", "1")
+  orphan = os.path.join(out, "episode_00001.hdf5.x7k2.tmp")   # as SIGKILL leaves it
+  with open(orphan, "wb") as f:
+    f.write(bytes(400_000))
+  capsys.readouterr()
+  assert demos.main(["--validate", out]) == 1
+  assert f"note: {orphan}: a temporary file" in capsys.readouterr().out
+  fake_rollout.clear()
+  code, _, err = _cli(capsys, "--out", out, "--resume")
+  assert code == 0 and f"removed {orphan} (0.4 MB), left by an interrupted write" in err
+  assert manifest.temporary_files(out) == []
+  _assert_complete(out, 3)
+
+
+def test_a_corrupt_episode_is_regenerated_on_resume_not_kept(tmp_path, capsys, fake_rollout):
+  out = str(tmp_path / "d")
+  fake_rollout.append(2)
+  _cli(capsys, "--out", out, "--episodes", "3", "--batch", "1")
+  with open(os.path.join(out, "episode_00001.hdf5"), "r+b") as f:
+    f.seek(2048)
+    f.write(bytes(2000))
+  fake_rollout.clear()
+  code, _, err = _cli(capsys, "--out", out, "--resume")
+  assert code == 0 and "regenerating" in err and "episode_00001.hdf5" in err
+  _assert_complete(out, 3)
+
+
+@pytest.mark.parametrize("args,code,message", [
+    (["--set", "scene.nope=1"], 2, "unknown config key 'scene.nope'; valid keys under scene"),
+    (["--set", "tactile.normal_stiffness=-1"], 2, "tactile.normal_stiffness must be > 0"),
+    (["--set", "scene.solver_iterations=0"], 2, "scene.solver_iterations must be an integer >= 1"),
+    (["--set", "ctrl_dt"], 2, "--set expects key=value, got 'ctrl_dt'"),
+    (["--expert", "contact_speed=0"], 2, "expert.contact_speed must be > 0"),
+])
+def test_user_errors_are_one_line_without_traceback(tmp_path, capsys, fake_rollout, args, code,
+                                                    message):
+  out = str(tmp_path / "d")
+  got = demos.main(["--out", out, *args])
+  err = capsys.readouterr().err
+  assert got == code and message in err and "Traceback" not in err
+  assert len(err.strip().splitlines()) == 1
+  assert not os.path.exists(out)
+  with pytest.raises(ValueError, match=message.split(";")[0].replace("[", r"\[")):
+    demos.main(["--out", out, "--debug", *args])
+
+
+def test_an_out_that_is_a_file_or_another_directory_or_unwritable_is_refused(
+    tmp_path, capsys, fake_rollout, monkeypatch):
+  file = tmp_path / "notes.txt"
+  file.write_text("mine")
+  code, _, err = _cli(capsys, "--out", str(file))
+  assert code == 2 and f"--out {file} is a file; give a directory" in err
+  (tmp_path / "other").mkdir()
+  (tmp_path / "other" / "thesis.tex").write_text("mine")
+  code, _, err = _cli(capsys, "--out", str(tmp_path / "other"), "--overwrite")
+  assert code == 2 and "holds no dataset" in err
+  assert (tmp_path / "other" / "thesis.tex").read_text() == "mine"
+  legacy = tmp_path / "legacy"
+  legacy.mkdir()
+  (legacy / "episode_00000.hdf5").write_bytes(b"old")
+  code, _, err = _cli(capsys, "--out", str(legacy), "--append", "--episodes", "1")
+  assert code == 2 and "no generation.json" in err and "--overwrite" in err
+  # a read-only directory (root ignores modes, so the refusal of the write is simulated)
+  def refuse(directory, plan):
+    raise PermissionError(13, "Permission denied", os.path.join(directory, manifest.PLAN))
+  monkeypatch.setattr(demos.manifests, "write_plan", refuse)
+  code, _, err = _cli(capsys, "--out", str(tmp_path / "ro" / "d"))
+  assert code == 1 and "generation.json: Permission denied; fix its permissions" in err
+  assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_validate_never_crashes_and_names_the_fix(tmp_path, capsys):
+  out = tmp_path / "d"
+  out.mkdir()
+  (out / "episode_00000.hdf5").write_bytes(bytes(5000))
+  (out / "metadata.json").write_text("[1, 2, 3]")
+  assert demos.main(["--validate", str(out)]) == 1
+  printed = capsys.readouterr().out.splitlines()
+  assert any(line.startswith(f"{out / 'episode_00000.hdf5'}: not a readable HDF5 file")
+             for line in printed)
+  assert f"{out / 'metadata.json'}: expected a JSON object, got a list" in printed
+  assert printed[-1].startswith(f"{out}: regenerate it with")
+
+
+def test_ensure_demos_refuses_an_interrupted_or_other_dataset(tmp_path, capsys, fake_rollout):
+  from configs import residual as residual_config
+  from train import residual
+  out = str(tmp_path / "d")
+  fake_rollout.append(1)
+  _cli(capsys, "--out", out, "--episodes", "2", "--embodiment", "demonstrator")
+  cfg = residual_config.get_config()
+  cfg.demos.dir, cfg.demos.episodes, cfg.demos.generate = out, 2, True
+  with pytest.raises(manifest.DatasetError, match=f"resume it with: .* --out {out} --resume"):
+    residual.ensure_demos(cfg, audio=False, progress=False)   # never trains on 1 of 2
+  fake_rollout.clear()
+  assert _cli(capsys, "--out", out, "--resume")[0] == 0
+  residual.ensure_demos(cfg, audio=False, progress=False)
+  cfg.demos.episodes = 16
+  with pytest.raises(ValueError, match="demos.episodes: dataset 2, config 16"):
+    residual.ensure_demos(cfg, audio=False, progress=False)
+
+
+def _run_and_kill(command, out, kill_after_new_files, delay, env):
+  """Start `command`; SIGKILL it `delay` s after `kill_after_new_files` new files appeared in
+  `out` (0: `delay` s after the start). Returns True when it was killed, False if it ended."""
+  before = set(os.listdir(out)) if os.path.isdir(out) else set()
+  process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL, start_new_session=True)
+  start, seen = time.monotonic(), None
+  while process.poll() is None:
+    names = set(os.listdir(out)) if os.path.isdir(out) else set()
+    new = [n for n in names - before if not n.endswith(".tmp")]
+    if seen is None and len(new) >= kill_after_new_files:
+      seen = time.monotonic()
+    if seen is not None and time.monotonic() - seen >= delay:
+      os.kill(process.pid, signal.SIGKILL)
+      process.wait()
+      return True
+    if time.monotonic() - start > 900:
+      os.kill(process.pid, signal.SIGKILL)
+      pytest.fail(f"{command} ran for 15 minutes")
+    time.sleep(0.02)
+  assert process.returncode == 0, f"{command} failed with {process.returncode}"
+  return False
+
+
+@pytest.mark.slow
+def test_sigkill_at_random_points_leaves_a_complete_or_refused_dataset(tmp_path):
+  """20 SIGKILLs at random points of a tiny generation (3 episodes, one per batch): before
+  the plan, between episodes, inside writes, while the index, summary or manifest is
+  written. A killed directory is resumed by the next run, itself killed at random; after
+  every run the dataset is complete or refused by every loader, never a silent partial."""
+  rng = random.Random(61)
+  env = dict(os.environ, PYTHONUNBUFFERED="1")
+  # a persistent compilation cache: the first run compiles the expert rollout, the others load
+  env.setdefault(compilation_cache.ENV_VAR, compilation_cache.DEFAULT_DIR)
+  base = [sys.executable, "-m", "mjx_tactile.demos", "--episodes", "3", "--batch", "1", *TINY]
+  out, runs, outcomes = str(tmp_path / "d0"), 0, []
+  for kill in range(20):
+    resume = os.path.isdir(out) and demos.dataset_state(out) == "incomplete"
+    if not resume and demos.dataset_state(out) == "complete":
+      out = str(tmp_path / f"d{kill}")
+    command = base + ["--out", out] + (["--resume"] if resume else [])
+    # 0 new files: anywhere in start-up and compile; k: just after the k-th file landed
+    files = rng.choice([0, 1, 2, 3, 3, 4, 4, 5, 6, 7])
+    delay = rng.uniform(0, 25) if files == 0 else rng.choice([0.0, rng.uniform(0, 1.5)])
+    killed = _run_and_kill(command, out, files, delay, env)
+    runs += 1
+    state = demos.dataset_state(out)
+    outcomes.append((files, round(delay, 2), resume, killed, state))
+    if state == "complete":
+      _assert_complete(out, 3)
+    else:
+      assert state in ("absent", "incomplete"), outcomes
+      _assert_refused_by_every_loader(out, "not a complete dataset")
+  if demos.dataset_state(out) == "incomplete":
+    assert not _run_and_kill(base + ["--out", out, "--resume"], out, 99, 0, env)
+    _assert_complete(out, 3)
+  print(outcomes)
+  assert any(o[-1] == "incomplete" for o in outcomes), outcomes
