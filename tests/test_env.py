@@ -30,6 +30,12 @@ def test_registry_and_overrides():
     ({"randomization.hole_offset_max": 0.05}, "hole_offset"),
     ({"audio": 3}, "must be a bool"),
     ({"episode_length": "long"}, "must be a number"),
+    ({"tactile.normal_stiffness": -1.0}, r"tactile.normal_stiffness must be > 0, got -1.0"),
+    ({"tactile.friction": -0.5}, r"tactile.friction must be >= 0"),
+    ({"scene.solver_iterations": 0}, r"scene.solver_iterations must be an integer >= 1, got 0"),
+    ({"scene.solver_ls_iterations": 0}, r"scene.solver_ls_iterations must be an integer >= 1"),
+    ({"action_scale.position": 0.0}, r"action_scale.position must be > 0"),
+    ({"success_depth": 0.05}, r"success_depth must be in \(0, scene.hole_depth=0.02\] m"),
 ])
 def test_bad_input_names_the_field(overrides, match):
   with pytest.raises(ValueError, match=match):

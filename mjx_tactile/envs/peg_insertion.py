@@ -78,6 +78,27 @@ def _validate(cfg: config_dict.ConfigDict) -> None:
                      f"{cfg.grasp_offset.x}, {cfg.grasp_offset.z}")
   if cfg.episode_length < 1:
     raise ValueError(f"episode_length must be >= 1, got {cfg.episode_length}")
+  # ranges where the physics needs them: a negative stiffness pulls taxels into contact,
+  # zero solver iterations leave constraints unsolved
+  positive = {"tactile.normal_stiffness": cfg.tactile.normal_stiffness,
+              "action_scale.position": cfg.action_scale.position,
+              "workspace_radius": cfg.workspace_radius, "success_depth": cfg.success_depth,
+              "blowup_velocity": cfg.blowup_velocity}
+  for field, value in positive.items():
+    if not value > 0:
+      raise ValueError(f"{field} must be > 0, got {value}")
+  non_negative = {"tactile.shear_stiffness": cfg.tactile.shear_stiffness,
+                  "tactile.friction": cfg.tactile.friction,
+                  "action_scale.rotation": cfg.action_scale.rotation}
+  for field, value in non_negative.items():
+    if not value >= 0:
+      raise ValueError(f"{field} must be >= 0, got {value}")
+  for field in ("solver_iterations", "solver_ls_iterations"):
+    if cfg.scene[field] < 1:
+      raise ValueError(f"scene.{field} must be an integer >= 1, got {cfg.scene[field]}")
+  if cfg.success_depth > cfg.scene.hole_depth:
+    raise ValueError(f"success_depth must be in (0, scene.hole_depth={cfg.scene.hole_depth}] m, "
+                     f"got {cfg.success_depth}")
   if cfg.audio and cfg.ctrl_dt > 0.5:
     raise ValueError("audio needs ctrl_dt <= 0.5 s")
 
