@@ -219,3 +219,15 @@ def test_leftover_temporary_files_are_reported_not_read(tmp_path):
   assert manifest.temporary_files(d) == [tmp]
   assert manifest.validate_dataset(d) == []     # a complete dataset stays complete
   assert len(manifest.check_dataset(d)) == 3
+
+
+def test_robot_rate_datasets_carry_a_manifest_and_say_how_to_rebuild(tmp_path):
+  from tests.residual_fixtures import synthetic_demos
+  d = str(tmp_path / "robot_rate")
+  files = retarget.write_robot_rate_dataset(synthetic_demos(np.random.default_rng(0), d=3, t=6),
+                                            d, fps=5.0)
+  assert manifest.check_dataset(d) == files
+  assert windows.load_windows(files, 3, "left")["taxels"].shape[1:] == (3, 9, 3)
+  os.remove(os.path.join(d, manifest.MANIFEST))   # killed before its manifest
+  with pytest.raises(manifest.DatasetError, match=f"delete {d}; the job that wrote it"):
+    windows.load_windows(files, 3, "left")

@@ -2,7 +2,7 @@
 
   generation.json  the plan, written first by `mjx_tactile.demos`: its arguments, the env's
                    declared per-step shapes, the command that makes the dataset and the one
-                   that resumes it
+                   that resumes it (or, from other writers, a `remedy` sentence)
   episode_*.hdf5   the episodes (mjx_tactile.datasets.episodes)
   metadata.json    the index: lengths, layouts, normalisation statistics
   manifest.json    written last, atomically: per episode file its length, its arrays'
@@ -69,6 +69,8 @@ def remedy(directory: str) -> str:
   """The command that completes or regenerates the dataset in `directory`."""
   plan = read_plan(directory) or {}
   manifest, _ = read_object(os.path.join(directory, MANIFEST))
+  if isinstance(plan.get("remedy"), str):
+    return plan["remedy"]
   if manifest is None and isinstance(plan.get("resume_command"), str):
     return f"resume it with: {plan['resume_command']}"
   command = plan.get("command") or (manifest or {}).get("command")

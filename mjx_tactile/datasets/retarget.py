@@ -119,6 +119,8 @@ def load_robot_rate(directory: str, ctrl_dt: float, action_scale: float, robot_n
 def write_robot_rate_dataset(demos: RobotRateDemos, directory: str, fps: float) -> list[str]:
   """One episode file per demonstration, in the layout `train.masked_encoder` reads, and
   the manifest that makes them a dataset."""
+  manifest.write_plan(directory, {"remedy": f"delete {directory}; the job that wrote it "
+                                           "writes it again from its demonstrations"})
   paths = []
   for d, n in enumerate(demos.length):
     tactile = {p: np.concatenate([np.zeros(demos.tactile[d, :n, i, :, :1].shape),
