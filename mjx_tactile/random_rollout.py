@@ -14,7 +14,8 @@ from mjx_tactile.rollout import make_rollout
 def random_policy(obs, rng: jax.Array) -> jax.Array:
   """Uniform actions in [-1, 1] with a downward bias: the demo's stand-in for a policy."""
   del obs
-  action = jax.random.uniform(rng, (6,), minval=-1.0, maxval=1.0) * jnp.array([0.3, 0.3, 0.5, 0.1, 0.1, 0.1])
+  spread = jnp.array([0.3, 0.3, 0.5, 0.1, 0.1, 0.1])
+  action = jax.random.uniform(rng, (6,), minval=-1.0, maxval=1.0) * spread
   return action.at[2].add(-0.5)
 
 
@@ -43,7 +44,8 @@ def main(argv=None) -> None:
   env_steps = args.batch * args.steps
   physics = env_steps * env.n_substeps
   print(f"[rollout] B={args.batch} T={args.steps}: first call (with compile) {compile_s:.1f} s, "
-        f"second {run_s:.2f} s: {env_steps / run_s:,.0f} env steps/s, {physics / run_s:,.0f} physics steps/s")
+        f"second {run_s:.2f} s: {env_steps / run_s:,.0f} env steps/s, "
+        f"{physics / run_s:,.0f} physics steps/s")
   tac = traj.obs["tactile"]  # [T, B, pads, N, 3]
   fn = tac[..., 0]
   print(f"[rollout] tactile {tuple(tac.shape[2:])} per env: mean F_n per pad over the run "
@@ -52,8 +54,10 @@ def main(argv=None) -> None:
   grid = env.tactile_sensors.grid_index(0)
   last = fn[-1, 0, 0]
   print(jnp.round(last[jnp.asarray(grid)] if grid.size else last, 3))
-  print(f"[rollout] insertion depth (mm) at the end: mean {1e3 * float(jnp.mean(traj.metrics['insertion_depth'][-1])):.2f}, "
-        f"successes {int(jnp.sum(traj.metrics['success']))}, blow-ups {int(jnp.sum(traj.metrics['blowup']))}")
+  depth = 1e3 * float(jnp.mean(traj.metrics["insertion_depth"][-1]))
+  print(f"[rollout] insertion depth (mm) at the end: mean {depth:.2f}, "
+        f"successes {int(jnp.sum(traj.metrics['success']))}, "
+        f"blow-ups {int(jnp.sum(traj.metrics['blowup']))}")
 
 
 if __name__ == "__main__":

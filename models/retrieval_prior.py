@@ -62,7 +62,8 @@ class RetrievalPrior:
     if not 1 <= k <= keys[0].shape[0]:
       raise ValueError(f"prior k must be in [1, {keys[0].shape[0]}] (the memory size), got {k}")
     return cls(keys=keys, scales=retrieval.input_scales(keys),
-               actions=jnp.asarray(steps["action"], jnp.float32), names=tuple(names), k=k, mode=mode)
+               actions=jnp.asarray(steps["action"], jnp.float32), names=tuple(names), k=k,
+               mode=mode)
 
   @property
   def size(self) -> int:

@@ -49,7 +49,8 @@ def _counter_env():
     x = state.obs[0] + action
     stop = (action > 2.0).astype(jnp.float32)
     return state.replace(obs=x[None], done=stop, info={"step_count": state.info["step_count"] + 1},
-                         metrics={"success": (x >= 3.0).astype(jnp.float32), "force": jnp.abs(action),
+                         metrics={"success": (x >= 3.0).astype(jnp.float32),
+                                  "force": jnp.abs(action),
                                   "safety_stop": stop, "blowup": jnp.zeros(())})
   return reset, step
 

@@ -57,7 +57,8 @@ def test_contact_load_is_the_largest_tared_wrist_or_pad_shear_force():
 
 def test_encoder_window_from_the_env_history_equals_the_memory_window():
   demos = synthetic_demos(np.random.default_rng(3), d=1, t=6)
-  demos = demos.replace(action=np.random.default_rng(4).uniform(-1, 1, (1, 6, 6)).astype(np.float32))
+  actions = np.random.default_rng(4).uniform(-1, 1, (1, 6, 6)).astype(np.float32)
+  demos = demos.replace(action=actions)
   window, t = 4, 2                                   # a window reaching before the start
   memory = windows.memory_windows(demos, window, pad=1)
   # the env's history after t steps: frames (obs_j, action that led to obs_j), oldest

@@ -4,7 +4,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from brax.envs.base import Env, State
 
 from mjx_tactile.envs.residual_wrapper import ResidualWrapper
@@ -13,7 +12,8 @@ from mjx_tactile.envs.residual_wrapper import ResidualWrapper
 def _prior(state):
   """A frozen state-feedback prior: descend, and steer by the left pad's shear."""
   shear = jnp.mean(state.obs["tactile"][0, :, 1])
-  return jnp.clip(jnp.array([0.0, 0.0, -0.8, 0.0, 0.0, 0.0]) + shear * jnp.array([0.1, 0, 0, 0, 0, 0]), -1, 1)
+  descend = jnp.array([0.0, 0.0, -0.8, 0.0, 0.0, 0.0])
+  return jnp.clip(descend + shear * jnp.array([0.1, 0, 0, 0, 0, 0]), -1, 1)
 
 
 def test_zero_residual_is_exactly_the_prior(env):

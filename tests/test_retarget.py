@@ -27,7 +27,8 @@ def test_robot_rate_actions_are_the_retargeted_pose_deltas():
   np.testing.assert_allclose(out["action"][-1], 0.0)
   # actions integrate to the cleaned, retargeted path
   path = out["hand_rel"][:, 0]
-  np.testing.assert_allclose(np.cumsum(out["action"][:-1, 0]) * 0.004, path[1:] - path[0], atol=1e-9)
+  np.testing.assert_allclose(np.cumsum(out["action"][:-1, 0]) * 0.004, path[1:] - path[0],
+                             atol=1e-9)
   offset = np.array([0.001, 0.0, -0.003])                  # the demonstrator's grasp offset
   np.testing.assert_allclose(out["hand_rel"][0], pose[0, :3] + offset - [0.002, 0, 0], atol=5e-4)
   np.testing.assert_allclose(out["hand_rel"][5, 1:], (offset - [0.002, 0, 0])[1:], atol=1e-9)

@@ -62,7 +62,8 @@ def test_per_input_normalisation_and_aggregate_distance():
   span = lambda x: np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1)).max()
   np.testing.assert_allclose(scales, [1 / span(a), 1 / span(b)], rtol=1e-4)
   qa, qb = a[:5] + 1.0, b[:5] + 0.001
-  d, i = retrieval.knn_aggregate([jnp.asarray(qa), jnp.asarray(qb)], [jnp.asarray(a), jnp.asarray(b)],
+  d, i = retrieval.knn_aggregate([jnp.asarray(qa), jnp.asarray(qb)],
+                                 [jnp.asarray(a), jnp.asarray(b)],
                                  jnp.asarray(scales), k=4, chunk=32)
   agg = (scales[0] * np.sqrt(((qa[:, None] - a[None]) ** 2).sum(-1))
          + scales[1] * np.sqrt(((qb[:, None] - b[None]) ** 2).sum(-1)))

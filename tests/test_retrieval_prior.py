@@ -13,7 +13,8 @@ def test_prior_is_vinn_over_the_summed_scaled_distances():
   steps = {"pose": rng.normal(size=(40, 3)), "tactile": rng.normal(size=(40, 2, 9, 3)),
            "ft": rng.normal(size=(40, 6)), "action": rng.uniform(-1, 1, size=(40, 6))}
   prior = retrieval_prior.RetrievalPrior.create(steps, ("pose", "tactile", "ft"), k=5)
-  query = {"pose": rng.normal(size=3), "tactile": rng.normal(size=(2, 9, 3)), "ft": rng.normal(size=6)}
+  query = {"pose": rng.normal(size=3), "tactile": rng.normal(size=(2, 9, 3)),
+           "ft": rng.normal(size=6)}
   action, nearest = prior.act({k: jnp.asarray(v) for k, v in query.items()}, jax.random.PRNGKey(0))
   # NumPy brute force: per-input max pairwise distance -> scale; summed distances; top 5
   flat = {k: v.reshape(40, -1) for k, v in steps.items()}

@@ -9,8 +9,7 @@ import pytest
 from configs import residual as residual_config
 from mjx_tactile.datasets import windows
 from tests.residual_fixtures import synthetic_demos
-from train import residual
-from train import run_directory
+from train import residual, run_directory
 
 
 def test_cli_refuses_unknown_keys_listing_the_valid_ones():
@@ -42,7 +41,8 @@ def test_encoder_checkpoint_of_another_config_is_refused_naming_the_key(tmp_path
   demos = synthetic_demos(np.random.default_rng(5), d=5, t=6)
   encoder = residual.train_encoder(cfg, demos, ctrl_dt=0.1)
   assert encoder.window == 3
-  features = encoder.encode(jax.tree.map(jnp.asarray, windows.memory_windows(demos, 3, encoder.pad)))
+  memory = windows.memory_windows(demos, 3, encoder.pad)
+  features = encoder.encode(jax.tree.map(jnp.asarray, memory))
   assert features.shape == (30, 16) and np.isfinite(np.asarray(features)).all()
   cfg.prior.encoder_config.model.layers = 2
   with pytest.raises(ValueError, match=r"model\.layers: checkpoint 1, config 2"):
@@ -78,7 +78,8 @@ def test_run_clears_jax_caches_after_each_trained_variant(tmp_path, monkeypatch)
   monkeypatch.setattr(residual, "build_prior", lambda *a, **k: None)
   monkeypatch.setattr(residual.task, "env_for_variant", lambda *a, **k: None)
   monkeypatch.setattr(residual.ppo, "train",
-                      lambda env, cfg, run_dir, name, *a, **k: calls.append(name) or {"variant": name})
+                      lambda env, cfg, run_dir, name, *a, **k:
+                      calls.append(name) or {"variant": name})
   monkeypatch.setattr(residual.jax, "clear_caches", lambda: calls.append("clear"))
   monkeypatch.setattr(residual.residual_evaluation, "evaluate_all",
                       lambda *a, **k: calls.append("evaluate") or {"results": [], "video": None})

@@ -22,7 +22,8 @@ def test_evaluation_runs_each_prior_variant_on_the_prior_of_its_modality(tmp_pat
   monkeypatch.setattr(residual_evaluation.envs, "make", lambda *a, **k: Scene())
   monkeypatch.setattr(residual_evaluation.task, "env_for_variant",
                       lambda base, task_cfg, variant, prior: prior)
-  monkeypatch.setattr(residual_evaluation.ppo, "init_params", lambda ppo, env, seed: (None, "fresh"))
+  monkeypatch.setattr(residual_evaluation.ppo, "init_params",
+                      lambda ppo, env, seed: (None, "fresh"))
   calls = []
 
   def make_evaluator(env, net, episode_length, ctrl_dt, record):

@@ -33,5 +33,6 @@ def test_result_line_states_the_counts_interval_and_stops():
   row = {"variant": "prior", "split": "seen", "condition": "peg 20 mm", "episodes": 1000,
          "successes": 212, "success_rate": 0.212, "ci95": list(wilson_interval(212, 1000)),
          "safety_stops": 747, "peak_force_mean": 9.73, "peak_force_max": 14.0}
-  assert residual_report.result_line(row) == ("[residual] prior on seen peg 20 mm: 212/1000 = 21.2% "
+  assert residual_report.result_line(row) == (
+      "[residual] prior on seen peg 20 mm: 212/1000 = 21.2% "
                                        "[18.8, 23.8], 747 safety stops, peak force 9.7 / 14.0 N")

@@ -162,8 +162,10 @@ def train(env, cfg: config_dict.ConfigDict, run_dir: str, name: str, fixed: tupl
   steady = latest["sps"][1:] or latest["sps"]
   summary = {"variant": name, "env_steps": int(total_steps), "seconds": seconds,
              "env_steps_per_second": remaining / seconds,
-             "env_steps_per_second_after_compile": float(np.median(steady)) if steady else float("nan"),
-             "resumed_from": steps_done, "resume_started_from_checkpoint": latest.get("start_exact")}
+             "env_steps_per_second_after_compile":
+                 float(np.median(steady)) if steady else float("nan"),
+             "resumed_from": steps_done,
+             "resume_started_from_checkpoint": latest.get("start_exact")}
   files.write_json(done_path, summary, indent=2)
   return summary
 

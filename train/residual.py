@@ -32,14 +32,20 @@ from mjx_tactile.datasets import retarget, windows  # noqa: E402
 from models import encoder_prior  # noqa: E402
 from models import masked_trajectory_encoder as mte  # noqa: E402
 from tasks import residual_insertion as task  # noqa: E402
-from train import masked_encoder, ppo, residual_evaluation, residual_report  # noqa: E402
-from train import run_directory  # noqa: E402
+from train import (  # noqa: E402
+  masked_encoder,
+  ppo,
+  residual_evaluation,
+  residual_report,
+  run_directory,  # noqa: E402
+)
 from train.stage_timer import stage  # noqa: E402
 
 FIXED_KEYS = ("seed", "env", "task", "prior", "ppo", "demos.embodiment")
 
 _CONFIG = config_flags.DEFINE_config_file("config", "configs/residual.py")
-_RESUME = flags.DEFINE_bool("resume", False, "continue the PPO runs in workdir from their checkpoints")
+_RESUME = flags.DEFINE_bool("resume", False,
+                            "continue the PPO runs in workdir from their checkpoints")
 
 
 def check_override_keys(argv: list[str], config: config_dict.ConfigDict) -> None:
@@ -108,7 +114,8 @@ def build_prior(cfg, base, modality: str, command: str) -> task.Prior:
                      f"record it with: {command.split(' --set')[0]} --set audio=true "
                      "(into a new directory)")
   if cfg.prior.encoder not in ("none", "masked_trajectory"):
-    raise ValueError(f"prior.encoder must be 'none' or 'masked_trajectory', got {cfg.prior.encoder!r}")
+    raise ValueError("prior.encoder must be 'none' or 'masked_trajectory', got "
+                     f"{cfg.prior.encoder!r}")
   encoder, memory_windows = None, None
   if cfg.prior.encoder == "masked_trajectory":
     encoder = train_encoder(cfg, demos, base.config.ctrl_dt)
@@ -171,6 +178,7 @@ def main(argv):
 
 if __name__ == "__main__":
   from configs import residual as residual_config
-  preset = next((a.split(":", 1)[1] for a in sys.argv if a.startswith("--config=") and ":" in a), "cpu")
+  preset = next((a.split(":", 1)[1] for a in sys.argv
+                 if a.startswith("--config=") and ":" in a), "cpu")
   check_override_keys(sys.argv[1:], residual_config.get_config(preset))
   app.run(main)

@@ -33,7 +33,8 @@ def condition_name(condition: dict) -> str:
   if condition.get("randomization.hole_tilt_max"):
     parts.append(f"tilt {math.degrees(condition['randomization.hole_tilt_max']):g} deg")
   if condition.get("randomization.grasp_misalignment_max"):
-    parts.append(f"misalign {math.degrees(condition['randomization.grasp_misalignment_max']):g} deg")
+    misalign = math.degrees(condition["randomization.grasp_misalignment_max"])
+    parts.append(f"misalign {misalign:g} deg")
   return ", ".join(parts)
 
 

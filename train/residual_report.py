@@ -2,7 +2,6 @@
 
 import csv
 import json
-import math
 import os
 
 import numpy as np
@@ -195,7 +194,8 @@ def write(report: dict, workdir: str, cfg) -> None:
       f"{cfg.evaluation.episodes} episodes per condition on the robot embodiment, "
       "deterministic policies.",
       "",
-      "| variant | split | condition | success [95% CI] | time to insert (s) | peak force mean / max (N) | safety stops | blow-ups |",
+      "| variant | split | condition | success [95% CI] | time to insert (s) "
+      "| peak force mean / max (N) | safety stops | blow-ups |",
       "|---|---|---|---|---|---|---|---|",
   ]
   for r in results:

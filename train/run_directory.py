@@ -20,7 +20,8 @@ def config_mismatches(saved: dict, config: config_dict.ConfigDict, fixed: tuple[
   value in `saved` (a config.json) differs from `config`'s."""
   old = dotted.flatten(saved)
   new = dotted.flatten(json.loads(json.dumps(config.to_dict(), default=list)))
-  return [f"{k}: {saved_label} {old.get(k)!r}, config {new.get(k)!r}" for k in sorted(set(old) | set(new))
+  return [f"{k}: {saved_label} {old.get(k)!r}, config {new.get(k)!r}"
+          for k in sorted(set(old) | set(new))
           if any(k == p or k.startswith(p + ".") for p in fixed) and old.get(k) != new.get(k)]
 
 

@@ -170,7 +170,8 @@ def encoder_window(history: dict, info: dict, window: int, pad: int) -> dict:
   out = {"taxels": h["tactile"][:, pad] - info["tactile_rest"][pad], "action": action,
          "ft": h["ft"] - info["ft_rest"],
          "arm": jnp.concatenate([h["ee_pose"][:, :3] - hole, h["ee_pose"][:, 3:]], -1),
-         "gripper": jnp.concatenate([h["gripper_pose"][:, :3] - hole, h["gripper_pose"][:, 3:]], -1)}
+         "gripper": jnp.concatenate([h["gripper_pose"][:, :3] - hole, h["gripper_pose"][:, 3:]],
+                                    -1)}
   return jax.tree.map(lambda x: x[None], out)
 
 
@@ -265,7 +266,8 @@ class ResidualInsertion(Wrapper):
   def reset(self, rng: jax.Array) -> State:
     return self._finish_reset(self.env.reset(rng))
 
-  def reset_with(self, rng: jax.Array, alpha, prior_gain, randomization: dict | None = None) -> State:
+  def reset_with(self, rng: jax.Array, alpha, prior_gain,
+                 randomization: dict | None = None) -> State:
     """An episode with its own residual scale and prior gain (one compile evaluates the
     prior alone, residual policies and prior-free policies) and optionally its own runtime
     randomization (one compile evaluates every condition of one scene)."""

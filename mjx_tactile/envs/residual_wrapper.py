@@ -39,7 +39,8 @@ class ResidualWrapper(Wrapper):
   def reset(self, rng: jax.Array) -> State:
     return self.reset_with(rng, self._alpha, self._prior_gain)
 
-  def reset_with(self, rng: jax.Array, alpha, prior_gain, randomization: dict | None = None) -> State:
+  def reset_with(self, rng: jax.Array, alpha, prior_gain,
+                 randomization: dict | None = None) -> State:
     """`reset` with alpha and prior_gain given as (traceable) values for this episode, and
     optionally the base env's runtime randomization (PegInsertion.reset)."""
     state = self.env.reset(rng, randomization) if randomization else self.env.reset(rng)
