@@ -92,13 +92,14 @@ def declared_shapes(env) -> dict[str, list[int]]:
 
 
 def dataset_state(out: str) -> str:
-  """'absent' (no directory or an empty one), 'file', 'complete' (has a manifest),
+  """'absent' (no directory, or one empty but for temporaries), 'file', 'complete' (has a manifest),
   'incomplete' (a plan but no manifest), 'legacy' (episodes but neither), or 'foreign'."""
   if not os.path.exists(out):
     return "absent"
   if not os.path.isdir(out):
     return "file"
-  names = set(os.listdir(out))
+  # temporaries of an interrupted write are ours, and removed on start
+  names = {n for n in os.listdir(out) if not n.endswith(manifests.TEMPORARY_SUFFIX)}
   if not names:
     return "absent"
   if manifests.MANIFEST in names:

@@ -169,6 +169,15 @@ def test_temporary_files_of_a_killed_write_are_removed_on_start_and_reported(
   _assert_complete(out, 3)
 
 
+def test_a_directory_holding_only_a_killed_first_write_is_new(tmp_path, capsys, fake_rollout):
+  out = tmp_path / "d"
+  out.mkdir()
+  (out / "generation.json.ab12.tmp").write_text("{")
+  code, _, err = _cli(capsys, "--out", str(out), "--episodes", "1")
+  assert code == 0 and "generation.json.ab12.tmp (0.0 MB), left by an interrupted write" in err
+  _assert_complete(str(out), 1)
+
+
 def test_a_corrupt_episode_is_regenerated_on_resume_not_kept(tmp_path, capsys, fake_rollout):
   out = str(tmp_path / "d")
   fake_rollout.append(2)
@@ -257,61 +266,71 @@ def test_ensure_demos_refuses_an_interrupted_or_other_dataset(tmp_path, capsys, 
     residual.ensure_demos(cfg, audio=False, progress=False)
 
 
-def _run_and_kill(command, out, kill_after_new_files, delay, env):
-  """Start `command`; SIGKILL it `delay` s after `kill_after_new_files` new files appeared in
-  `out` (0: `delay` s after the start). Returns True when it was killed, False if it ended."""
+def _run_and_kill(command, out, when, env):
+  """Start `command` and SIGKILL it at `when`: ("time", s) s after the start, ("file", k, s)
+  s after the k-th new file of `out` landed, ("tmp", k) as soon as the k-th temporary file of
+  an atomic write is seen (inside that write). Returns True if killed, False if it ended."""
   before = set(os.listdir(out)) if os.path.isdir(out) else set()
   process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL,
                              stderr=subprocess.DEVNULL, start_new_session=True)
-  start, seen = time.monotonic(), None
+  start, fired, temporaries = time.monotonic(), None, set()
   while process.poll() is None:
     names = set(os.listdir(out)) if os.path.isdir(out) else set()
+    temporaries |= {n for n in names if n.endswith(".tmp")}
     new = [n for n in names - before if not n.endswith(".tmp")]
-    if seen is None and len(new) >= kill_after_new_files:
-      seen = time.monotonic()
-    if seen is not None and time.monotonic() - seen >= delay:
+    now = time.monotonic()
+    if fired is None and (when[0] == "time" or (when[0] == "file" and len(new) >= when[1])):
+      fired = now
+    if (fired is not None and now - fired >= when[-1]) or (
+        when[0] == "tmp" and len(temporaries) >= when[1]):
       os.kill(process.pid, signal.SIGKILL)
       process.wait()
       return True
-    if time.monotonic() - start > 900:
+    if now - start > 900:
       os.kill(process.pid, signal.SIGKILL)
       pytest.fail(f"{command} ran for 15 minutes")
-    time.sleep(0.02)
+    time.sleep(0.005)
   assert process.returncode == 0, f"{command} failed with {process.returncode}"
   return False
 
 
 @pytest.mark.slow
 def test_sigkill_at_random_points_leaves_a_complete_or_refused_dataset(tmp_path):
-  """20 SIGKILLs at random points of a tiny generation (3 episodes, one per batch): before
-  the plan, between episodes, inside writes, while the index, summary or manifest is
-  written. A killed directory is resumed by the next run, itself killed at random; after
-  every run the dataset is complete or refused by every loader, never a silent partial."""
+  """20 SIGKILLs at random points of a tiny generation (3 episodes, one per batch): at a
+  random time, just after a random file landed, or inside a random atomic write. A killed
+  directory is resumed by the next run, itself killed at random. After every run the
+  dataset is complete, or refused by every loader with a message: never a silent partial."""
   rng = random.Random(61)
   env = dict(os.environ, PYTHONUNBUFFERED="1")
-  # a persistent compilation cache: the first run compiles the expert rollout, the others load
+  # a persistent compilation cache: one run compiles the expert rollout, the others load it
   env.setdefault(compilation_cache.ENV_VAR, compilation_cache.DEFAULT_DIR)
   base = [sys.executable, "-m", "mjx_tactile.demos", "--episodes", "3", "--batch", "1", *TINY]
-  out, runs, outcomes = str(tmp_path / "d0"), 0, []
+  t = time.monotonic()
+  assert not _run_and_kill(base + ["--out", str(tmp_path / "warm")], str(tmp_path / "warm"),
+                           ("file", 99, 0), env)   # fills the cache; not killed
+  whole = time.monotonic() - t
+  _assert_complete(str(tmp_path / "warm"), 3)
+  out, outcomes = str(tmp_path / "d0"), []
   for kill in range(20):
-    resume = os.path.isdir(out) and demos.dataset_state(out) == "incomplete"
-    if not resume and demos.dataset_state(out) == "complete":
+    resume = demos.dataset_state(out) == "incomplete"
+    if demos.dataset_state(out) == "complete":
       out = str(tmp_path / f"d{kill}")
     command = base + ["--out", out] + (["--resume"] if resume else [])
-    # 0 new files: anywhere in start-up and compile; k: just after the k-th file landed
-    files = rng.choice([0, 1, 2, 3, 3, 4, 4, 5, 6, 7])
-    delay = rng.uniform(0, 25) if files == 0 else rng.choice([0.0, rng.uniform(0, 1.5)])
-    killed = _run_and_kill(command, out, files, delay, env)
-    runs += 1
+    when = rng.choice([("time", rng.uniform(0, whole)),
+                       ("file", rng.randint(1, 8), rng.choice([0.0, rng.uniform(0, 1.0)])),
+                       ("tmp", rng.randint(1, 8))])
+    killed = _run_and_kill(command, out, when, env)
+    orphans = manifest.temporary_files(out)
     state = demos.dataset_state(out)
-    outcomes.append((files, round(delay, 2), resume, killed, state))
+    outcomes.append((when, resume, killed, len(orphans), state))
     if state == "complete":
       _assert_complete(out, 3)
     else:
       assert state in ("absent", "incomplete"), outcomes
       _assert_refused_by_every_loader(out, "not a complete dataset")
   if demos.dataset_state(out) == "incomplete":
-    assert not _run_and_kill(base + ["--out", out, "--resume"], out, 99, 0, env)
+    assert not _run_and_kill(base + ["--out", out, "--resume"], out, ("file", 99, 0), env)
     _assert_complete(out, 3)
-  print(outcomes)
-  assert any(o[-1] == "incomplete" for o in outcomes), outcomes
+    assert manifest.temporary_files(out) == []
+  print(f"warm run {whole:.0f} s; (when, resumed, killed, temporaries left, state):", outcomes)
+  assert sum(o[2] for o in outcomes) >= 15, outcomes   # most runs were really killed
