@@ -175,6 +175,9 @@ def _prepare(out: str, mode: str, wanted: dict) -> tuple[dict, list[int]]:
       raise OutError(f"{os.path.join(out, manifests.PLAN)}: missing or unreadable, so {out} "
                      "cannot be resumed or appended to; pass --overwrite to replace it")
     _check_plan_matches(plan, wanted, out, mode)
+    if plan.get("shapes") != wanted["shapes"]:
+      raise OutError(f"the env now declares other episode shapes than {out} was started with "
+                     f"({manifests.PLAN}: {plan.get('shapes')}); pass --overwrite to start again")
     if mode == "resume" and wanted["episodes"] != plan["episodes"]:
       raise OutError(f"--resume makes the {plan['episodes']} episodes {out} was started with, "
                      f"not {wanted['episodes']}; resume without --episodes, then --append")
