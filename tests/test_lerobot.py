@@ -1,0 +1,350 @@
+"""The LeRobot v3.0 export against what lerobot 0.4.4 reads, without torch or lerobot.
+
+The schema below is written down from lerobot 0.4.4's source: LeRobotDatasetMetadata.
+load_metadata and LeRobotDataset.__getitem__ (lerobot_dataset.py), load_info, load_tasks,
+load_episodes and get_hf_features_from_features (utils.py), compute_episode_stats and
+aggregate_stats (compute_stats.py), aggregate_datasets (aggregate.py) and delete_episodes
+(dataset_tools.py). Where lerobot is installed, the last test trains its ACT for 2 steps.
+"""
+
+import io
+import json
+import os
+import shutil
+import subprocess
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from PIL import Image
+
+from mjx_tactile.datasets import episodes as ep
+from mjx_tactile.datasets import lerobot, manifest
+
+ATTRS = {"scene": "PegInsertion", "config": {"env": "PegInsertion"}, "embodiment": "robot",
+         "seed": 3, "success": True, "fps": 20.0}
+LENGTHS = (7, 12)
+STATS = ("min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99")
+# lerobot.datasets.utils.DEFAULT_FEATURES
+DEFAULT_FEATURES = {"timestamp": "float32", "frame_index": "int64", "episode_index": "int64",
+                    "index": "int64", "task_index": "int64"}
+INFO_KEYS = ("codebase_version", "robot_type", "total_episodes", "total_frames", "total_tasks",
+             "chunks_size", "data_files_size_in_mb", "video_files_size_in_mb", "fps", "splits",
+             "data_path", "video_path", "features")
+EPISODE_COLUMNS = {"episode_index": pa.int64(), "tasks": pa.list_(pa.string()),
+                   "length": pa.int64(), "data/chunk_index": pa.int64(),
+                   "data/file_index": pa.int64(), "dataset_from_index": pa.int64(),
+                   "dataset_to_index": pa.int64(), "meta/episodes/chunk_index": pa.int64(),
+                   "meta/episodes/file_index": pa.int64()}
+VIDEO_COLUMNS = {"chunk_index": pa.int64(), "file_index": pa.int64(),
+                 "from_timestamp": pa.float64(), "to_timestamp": pa.float64()}
+IMAGE_TYPE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])   # datasets.Image
+CAMERA, PAD = "observation.images.top", "observation.images.tactile_left"
+
+
+def _camera(t: int, phase: int) -> np.ndarray:
+  """Smooth colour gradients that move frame to frame: [t, 32, 48, 3] uint8."""
+  y, x = np.mgrid[0:32, 0:48]
+  frames = [np.stack([20 + x + 2 * y + 6 * i + 20 * c + phase for c in range(3)], -1)
+            for i in range(t)]
+  return np.asarray(frames, np.uint8)
+
+
+def _episode(t: int, rng: np.random.Generator, index: int) -> dict:
+  return {
+      "observations/qpos": rng.normal(size=(t, 12)),
+      "observations/ee_pose": rng.normal(size=(t, 7)),
+      "observations/gripper_pose": rng.normal(size=(t, 7)),
+      "observations/ft": rng.normal(size=(t, 6)),
+      "observations/tactile": {"left": rng.normal(size=(t, 9, 4)),
+                               "right": rng.normal(size=(t, 9, 4))},
+      "observations/tactile_image": {"left": rng.integers(0, 256, (t, 6, 8), dtype=np.uint8)},
+      "observations/images": {"top": _camera(t, 10 * index)},
+      "action": rng.uniform(-1, 1, (t, 6)),
+      "phase": rng.integers(0, 4, t).astype(np.int32),
+  }
+
+
+def _dataset(directory, seed: int = 0) -> list[dict]:
+  rng = np.random.default_rng(seed)
+  episodes = [_episode(t, rng, i) for i, t in enumerate(LENGTHS)]
+  for i, e in enumerate(episodes):
+    ep.write_episode(os.path.join(directory, f"episode_{i:05d}.hdf5"), e,
+                     dict(ATTRS, success=bool(i)))
+  manifest.write_manifest(str(directory))
+  return episodes
+
+
+@pytest.fixture(scope="module")
+def png_export(tmp_path_factory):
+  root = tmp_path_factory.mktemp("png")
+  episodes = _dataset(root / "src")
+  info = lerobot.export(str(root / "src"), str(root / "out"), video=False)
+  return episodes, info, root / "out"
+
+
+def _read(out, relative) -> pa.Table:
+  return pq.read_table(os.path.join(out, relative))
+
+
+def _stats_json(out) -> dict:
+  with open(os.path.join(out, "meta/stats.json")) as f:
+    return json.load(f)
+
+
+def _expected_value(episode: dict, name: str) -> np.ndarray:
+  key = {"observation.state": "observations/ee_pose", "action": "action",
+         "observation.ft": "observations/ft", "observation.qpos": "observations/qpos",
+         "observation.gripper_pose": "observations/gripper_pose"}.get(name)
+  if name.startswith("observation.tactile."):
+    pad = episode["observations/tactile"][name.rsplit(".", 1)[1]]
+    return pad.reshape(len(pad), -1)
+  return episode[key]
+
+
+def _rgb(episode: dict, name: str) -> np.ndarray:
+  if name == CAMERA:
+    return episode["observations/images"]["top"]
+  return np.repeat(episode["observations/tactile_image"]["left"][..., None], 3, -1)
+
+
+def test_files_and_columns_lerobot_reads(png_export):
+  _, info, out = png_export
+  assert all(k in info for k in INFO_KEYS) and info["codebase_version"] == "v3.0"
+  assert info["fps"] == 20 and isinstance(info["fps"], int)
+  assert info["total_frames"] == sum(LENGTHS) and info["total_episodes"] == len(LENGTHS)
+  assert info["video_path"] is None and info["splits"] == {"train": "0:2"}
+  features = info["features"]
+  for name, dtype in DEFAULT_FEATURES.items():
+    assert features[name] == {"dtype": dtype, "shape": [1], "names": None}
+  # ACT needs observation.state and an image (or observation.environment_state)
+  assert features["observation.state"]["shape"] == [7] and features["action"]["shape"] == [6]
+  for name, shape in ((CAMERA, [32, 48, 3]), (PAD, [6, 8, 3])):
+    assert features[name] == {"dtype": "image", "shape": shape, "names": lerobot.IMAGE_NAMES}
+  assert all("/" not in name for name in features)   # _validate_feature_names
+
+  data = _read(out, info["data_path"].format(chunk_index=0, file_index=0))
+  assert set(data.column_names) == set(features)   # delete_episodes writes exactly these
+  for name, feature in features.items():
+    column = data.schema.field(name).type
+    if feature["dtype"] == "image":
+      assert column == IMAGE_TYPE, name
+    elif feature["shape"] == [1]:
+      assert column == pa.from_numpy_dtype(np.dtype(feature["dtype"])), name
+    else:
+      assert column == pa.list_(pa.float32(), feature["shape"][0]), name
+  hf = json.loads(data.schema.metadata[b"huggingface"])["info"]["features"]
+  assert hf[CAMERA] == {"_type": "Image"} and hf["timestamp"]["_type"] == "Value"
+  assert hf["observation.state"] == {"feature": {"dtype": "float32", "_type": "Value"},
+                                     "length": 7, "_type": "List"}
+
+  episodes = _read(out, lerobot.EPISODES_PATH)
+  for name, kind in EPISODE_COLUMNS.items():
+    assert episodes.schema.field(name).type == kind, name
+  for name, feature in features.items():
+    for stat in STATS:
+      kind = episodes.schema.field(f"stats/{name}/{stat}").type
+      depth = 3 if feature["dtype"] == "image" and stat != "count" else 1
+      for _ in range(depth):
+        assert pa.types.is_list(kind), (name, stat)
+        kind = kind.value_type
+      assert kind == (pa.int64() if stat == "count" else pa.float64()), (name, stat)
+  rows = episodes.to_pylist()
+  assert [(r["dataset_from_index"], r["dataset_to_index"]) for r in rows] == [(0, 7), (7, 19)]
+  assert [r["length"] for r in rows] == list(LENGTHS) and rows[1]["tasks"] == [lerobot.TASK]
+  assert all(r["meta/episodes/chunk_index"] == r["meta/episodes/file_index"] == 0 for r in rows)
+
+  stats = _stats_json(out)
+  assert set(stats) == set(features)
+  for name, feature in features.items():
+    assert set(stats[name]) == set(STATS)
+    assert np.shape(stats[name]["count"]) == (1,)
+    want = (3, 1, 1) if feature["dtype"] == "image" else tuple(feature["shape"])
+    assert all(np.shape(stats[name][s]) == want for s in STATS if s != "count"), name
+
+
+def test_values_equal_the_episode_files(png_export):
+  episodes, _, out = png_export
+  data = _read(out, lerobot.DATA_PATH.format(chunk_index=0, file_index=0)).to_pydict()
+  assert data["episode_index"] == [0] * 7 + [1] * 12 and data["index"] == list(range(19))
+  assert data["frame_index"][7:10] == [0, 1, 2] and data["task_index"] == [0] * 19
+  np.testing.assert_allclose(data["timestamp"][7:9], [0.0, 1 / 20], rtol=1e-6)
+  assert data["next.success"][-1] and not data["next.success"][6]   # episode 0 failed
+  for name in ("observation.state", "observation.gripper_pose", "observation.ft",
+               "observation.qpos", "action", "observation.tactile.left",
+               "observation.tactile.right"):
+    got = np.array(data[name])
+    want = np.concatenate([_expected_value(e, name) for e in episodes]).astype(np.float32)
+    np.testing.assert_array_equal(got, want, err_msg=name)
+  np.testing.assert_array_equal(data["phase"], np.concatenate([e["phase"] for e in episodes]))
+  for name in (CAMERA, PAD):   # PNG: the very pixels
+    decoded = np.stack([np.asarray(Image.open(io.BytesIO(c["bytes"])).convert("RGB"))
+                        for c in data[name]])
+    np.testing.assert_array_equal(decoded, np.concatenate([_rgb(e, name) for e in episodes]))
+
+
+def _numpy_stats(x: np.ndarray) -> dict:
+  """Plain NumPy stats of x [N, D]; the quantiles exact (inverted CDF: LeRobot's histogram
+  lands in the bin of the ceil(q N)-th smallest value)."""
+  out = {"min": x.min(0), "max": x.max(0), "mean": x.mean(0), "std": x.std(0),
+         "count": np.array([len(x)])}
+  for key, q in lerobot.QUANTILES.items():
+    out[key] = np.quantile(x, q, axis=0, method="inverted_cdf")
+  return out
+
+
+def _aggregate(per_episode: list[dict]) -> dict:
+  n = np.array([s["count"][0] for s in per_episode], float)[:, None]
+  mean = sum(s["mean"] * k for s, k in zip(per_episode, n)) / n.sum()
+  var = sum((s["std"] ** 2 + (s["mean"] - mean) ** 2) * k for s, k in zip(per_episode, n)) / n.sum()
+  out = {"mean": mean, "std": np.sqrt(var), "count": [int(n.sum())],
+         "min": np.min([s["min"] for s in per_episode], 0),
+         "max": np.max([s["max"] for s in per_episode], 0)}
+  for key in lerobot.QUANTILES:
+    out[key] = sum(s[key] * k for s, k in zip(per_episode, n)) / n.sum()
+  return out
+
+
+def _check(got: dict, per_episode: list[dict], bin_width: np.ndarray, name: str) -> None:
+  want = _aggregate(per_episode)
+  assert got["count"] == want["count"], name
+  for key in ("min", "max", "mean", "std"):
+    np.testing.assert_allclose(np.ravel(got[key]), want[key], rtol=1e-5, atol=1e-7,
+                               err_msg=f"{name} {key}")
+  for key in lerobot.QUANTILES:
+    assert np.all(np.abs(np.ravel(got[key]) - want[key]) <= bin_width + 1e-9), (name, key)
+
+
+def test_stats_equal_numpy_with_quantiles(png_export):
+  episodes, info, out = png_export
+  stats = _stats_json(out)
+  rows = _read(out, lerobot.EPISODES_PATH).to_pylist()
+  for name in ("observation.state", "action", "observation.tactile.left", "observation.ft"):
+    xs = [_expected_value(e, name).astype(np.float32).astype(np.float64) for e in episodes]
+    per_episode = [_numpy_stats(x) for x in xs]
+    width = max((x.max(0) - x.min(0)).max() for x in xs) / lerobot.QUANTILE_BINS
+    _check(stats[name], per_episode, width, name)
+    for row, x in zip(rows, per_episode):   # the per-episode columns
+      np.testing.assert_allclose(row[f"stats/{name}/mean"], x["mean"], rtol=1e-5, atol=1e-7)
+      assert row[f"stats/{name}/count"] == [x["count"][0]]
+  frame_index = [_numpy_stats(np.arange(t, dtype=float)[:, None]) for t in LENGTHS]
+  _check(stats["frame_index"], frame_index, max(LENGTHS) / lerobot.QUANTILE_BINS, "frame_index")
+  for name in (CAMERA, PAD):   # per channel over the sampled frames (all, when T < 100), / 255
+    per_episode = [_numpy_stats(_rgb(e, name).reshape(-1, 3) / 255.0) for e in episodes]
+    for s, t in zip(per_episode, LENGTHS):
+      s["count"] = np.array([t])
+    _check(stats[name], per_episode, 1.0 / lerobot.QUANTILE_BINS, name)
+
+
+def test_sampled_frames_as_lerobot():
+  assert list(lerobot.sampled_frames(5)) == [0, 1, 2, 3, 4]
+  assert len(lerobot.sampled_frames(1000)) == 177 and len(lerobot.sampled_frames(5000)) == 594
+  assert lerobot.sampled_frames(1000)[[0, -1]].tolist() == [0, 999]
+
+
+def test_short_episode_stats_have_quantiles_at_the_mean():
+  s = lerobot.feature_stats(np.array([[2.0, -1.0]]))
+  assert all(np.array_equal(s[q], [2.0, -1.0]) for q in lerobot.QUANTILES)
+  assert s["count"].tolist() == [1] and np.array_equal(s["std"], [0.0, 0.0])
+
+
+def test_tasks_parquet_round_trips_as_a_task_indexed_frame(png_export):
+  _, _, out = png_export
+  table = _read(out, "meta/tasks.parquet")
+  assert table.to_pydict() == {"task_index": [0], "task": [lerobot.TASK]}
+  pandas = json.loads(table.schema.metadata[b"pandas"])
+  assert pandas["index_columns"] == ["task"]   # pd.read_parquet: indexed by the task string
+  assert [c["name"] for c in pandas["columns"]] == table.column_names
+
+
+def test_environment_state_option(tmp_path):
+  episodes = _dataset(tmp_path / "src")
+  info = lerobot.export(str(tmp_path / "src"), str(tmp_path / "out"), video=False,
+                        environment_state="observations/tactile/left")
+  assert info["features"][lerobot.ENVIRONMENT_STATE]["shape"] == [36]
+  assert "observation.tactile.left" not in info["features"]
+  data = _read(tmp_path / "out", lerobot.DATA_PATH.format(chunk_index=0, file_index=0))
+  np.testing.assert_array_equal(
+      np.array(data[lerobot.ENVIRONMENT_STATE].to_pylist()),
+      np.concatenate([e["observations/tactile"]["left"].reshape(len(e["action"]), -1)
+                      for e in episodes]).astype(np.float32))
+  with pytest.raises(ep.EpisodeError, match="no key /observations/nope for environment_state"):
+    lerobot.export(str(tmp_path / "src"), str(tmp_path / "out2"), video=False,
+                   environment_state="observations/nope")
+
+
+def test_incomplete_dataset_is_refused(tmp_path):
+  _dataset(tmp_path / "src")
+  os.remove(tmp_path / "src" / manifest.MANIFEST)
+  with pytest.raises(manifest.DatasetError, match="not a complete dataset"):
+    lerobot.export(str(tmp_path / "src"), str(tmp_path / "out"), video=False)
+
+
+def test_without_a_codec_images_are_png_and_the_warning_says_why(tmp_path, monkeypatch):
+  _dataset(tmp_path / "src")
+  monkeypatch.setattr(lerobot, "video_codec_problem", lambda: "PyAV is not installed (test)")
+  with pytest.warns(UserWarning, match="PNG image features, not mp4 video: PyAV is not"):
+    info = lerobot.export(str(tmp_path / "src"), str(tmp_path / "out"))
+  assert info["features"][CAMERA]["dtype"] == "image"
+  with pytest.raises(RuntimeError, match="cannot write mp4 video features: PyAV"):
+    lerobot.export(str(tmp_path / "src"), str(tmp_path / "out2"), video=True)
+
+
+@pytest.mark.skipif(lerobot.video_codec_problem() is not None,
+                    reason=f"mp4 export not testable here: {lerobot.video_codec_problem()}")
+def test_video_features_decode_to_the_frames(tmp_path):
+  import av
+  episodes = _dataset(tmp_path / "src")
+  info = lerobot.export(str(tmp_path / "src"), str(tmp_path / "out"), video=True)
+  out = tmp_path / "out"
+  assert info["video_path"] == lerobot.VIDEO_PATH
+  # the 6 x 8 pad is under MIN_VIDEO_SIDE: it stays a PNG image feature beside the video
+  assert info["features"][PAD]["dtype"] == "image"
+  data = _read(out, lerobot.DATA_PATH.format(chunk_index=0, file_index=0))
+  assert CAMERA not in data.column_names and data.schema.field(PAD).type == IMAGE_TYPE
+  assert set(data.column_names) == {n for n, f in info["features"].items() if f["dtype"] != "video"}
+  episodes_table = _read(out, lerobot.EPISODES_PATH)
+  rows = episodes_table.to_pylist()
+  feature = info["features"][CAMERA]
+  assert feature["dtype"] == "video" and feature["shape"] == [32, 48, 3]
+  assert feature["info"] == {"video.height": 32, "video.width": 48, "video.codec": "av1",
+                             "video.pix_fmt": "yuv420p", "video.is_depth_map": False,
+                             "video.fps": 20, "video.channels": 3, "has_audio": False}
+  for column, kind in VIDEO_COLUMNS.items():
+    assert episodes_table.schema.field(f"videos/{CAMERA}/{column}").type == kind
+  assert [(r[f"videos/{CAMERA}/from_timestamp"], r[f"videos/{CAMERA}/to_timestamp"])
+          for r in rows] == [(0.0, 7 / 20), (7 / 20, 19 / 20)]
+  assert not any(name.startswith(f"videos/{PAD}/") for name in episodes_table.column_names)
+  path = out / info["video_path"].format(video_key=CAMERA, chunk_index=0, file_index=0)
+  with av.open(str(path)) as container:
+    frames = [(float(f.pts * f.time_base), f.to_ndarray(format="rgb24"))
+              for f in container.decode(video=0)]
+  np.testing.assert_allclose([t for t, _ in frames], np.arange(19) / 20, atol=1e-4)
+  decoded = np.stack([f for _, f in frames]).astype(float)
+  original = np.concatenate([_rgb(e, CAMERA) for e in episodes]).astype(float)
+  # AV1 at crf 30 in yuv420p is lossy: a few levels on these smooth frames; each decoded
+  # frame must still be nearest to its own original
+  assert np.abs(decoded - original).mean() < 4
+  distance = np.abs(decoded[:, None] - original[None]).mean(axis=(2, 3, 4))
+  np.testing.assert_array_equal(distance.argmin(axis=1), np.arange(19))
+
+
+def _lerobot_missing() -> str | None:
+  if shutil.which("lerobot-train") is None:
+    return "lerobot is not installed (its lerobot-train is not on PATH)"
+  return None
+
+
+@pytest.mark.skipif(_lerobot_missing() is not None, reason=str(_lerobot_missing()))
+def test_lerobot_trains_act_on_the_export(tmp_path):
+  _dataset(tmp_path / "src")
+  lerobot.export(str(tmp_path / "src"), str(tmp_path / "out"))
+  command = ["lerobot-train", "--policy.type=act", "--policy.device=cpu",
+             "--policy.push_to_hub=false", "--policy.pretrained_backbone_weights=null",
+             "--dataset.repo_id=local/mjx_tactile", f"--dataset.root={tmp_path / 'out'}",
+             "--dataset.video_backend=pyav", "--steps=2", "--batch_size=2", "--num_workers=0",
+             "--save_checkpoint=false", "--wandb.enable=false", f"--output_dir={tmp_path / 'run'}"]
+  result = subprocess.run(command, capture_output=True, text=True, timeout=600,
+                          env=dict(os.environ, HF_HUB_OFFLINE="1", HF_DATASETS_OFFLINE="1"))
+  assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
