@@ -14,10 +14,10 @@ The model follows ACT's code and LeRobot's ACT:
   positions for the first two.
 - A decoder over n = chunk_size learned queries (inputs zero, queries as positions)
   cross-attending the encoder's output, then a linear action head.
-- Decoder layers: 1 by default. ACT's code builds 7 decoder layers but returns the
-  output of the first (its DETR decoder is called with only intermediate outputs
-  kept, and the policy reads index 0), so the trained model is a 1-layer decoder; LeRobot
-  defaults n_decoder_layers=1 for the same reason, and so do we. `decoder_layers` changes it.
+- Decoder layers: 1 by default. ACT's code builds 7, but its DETR decoder returns every
+  layer's output stacked and the policy reads index 0, so only the first layer shapes the
+  actions (tonyzhaozh/act issue 25). LeRobot defaults n_decoder_layers=1 to match, and so
+  do we; `decoder_layers` changes it.
 - Post-norm layers, ReLU, d = 512, 8 heads, feed-forward 3200, dropout 0.1.
 - At inference z = 0, the prior's mean.
 
@@ -416,6 +416,13 @@ class TemporalEnsembler:
   tpe_d: float = 0.01
   tpe_span: int = 50
 
+  def __post_init__(self):
+    if self.kind not in ENSEMBLES:
+      raise ValueError(f"ensemble kind must be one of {', '.join(ENSEMBLES)}, got {self.kind!r}")
+    if not 1 <= self.tpe_span <= self.chunk_size:
+      raise ValueError(f"tpe_span must be in [1, chunk_size={self.chunk_size}], "
+                       f"got {self.tpe_span}")
+
   def init(self, batch: int, action_dim: int, dtype=jnp.float32) -> EnsembleState:
     n = self.chunk_size
     return EnsembleState(chunks=jnp.zeros((batch, n, n, action_dim), dtype),
@@ -440,11 +447,9 @@ class TemporalEnsembler:
     elif self.kind == "tpe":
       logits = -self.tpe_d * age
       counted &= age < self.tpe_span
-    elif self.kind == "none":
+    else:   # "none": the chunk predicted at the last t with t mod n = 0
       logits = jnp.zeros(age.shape)
       counted &= age == (t % n)[:, None]
-    else:
-      raise ValueError(f"ensemble kind must be one of {', '.join(ENSEMBLES)}, got {self.kind!r}")
     weights = _ensemble_softmax(logits.astype(jnp.float32), counted)          # [B, n]
     action = jnp.einsum("bs,bsa->ba", weights, predictions.astype(jnp.float32))
     return EnsembleState(chunks=chunks, step=t + 1), action

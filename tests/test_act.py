@@ -291,6 +291,13 @@ def test_unknown_camera_and_key_list_the_valid_names():
     act.validate_config(config)
 
 
+def test_an_ensembler_of_unknown_kind_or_too_long_a_span_fails_at_construction():
+  with pytest.raises(ValueError, match="kind must be one of act, tpe, none, got 'mean'"):
+    act.TemporalEnsembler("mean", 4)
+  with pytest.raises(ValueError, match=r"tpe_span must be in \[1, chunk_size=4\], got 5"):
+    act.TemporalEnsembler("tpe", 4, tpe_span=5)
+
+
 def test_a_batch_without_a_configured_camera_lists_the_images_it_has(batch):
   images = {"top": batch["images"]["top"], "wrist": batch["images"]["top"]}
   with pytest.raises(ValueError, match="images lack camera 'tactile' named in cameras; the "
