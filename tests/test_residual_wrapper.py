@@ -8,6 +8,8 @@ from brax.envs.base import Env, State
 
 from mjx_tactile.envs.residual_wrapper import ResidualWrapper
 
+pytestmark = pytest.mark.slow   # compiles the peg env's step
+
 
 def _prior(state):
   """A frozen state-feedback prior: descend, and steer by the left pad's shear."""

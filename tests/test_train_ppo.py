@@ -39,6 +39,7 @@ def ppo_setup(tmp_path_factory):
   return cfg, env, run_dir, summary
 
 
+@pytest.mark.slow   # compiles the env step and trains PPO
 def test_two_iteration_ppo_run_writes_checkpoints(ppo_setup):
   cfg, env, run_dir, summary = ppo_setup
   steps = sorted(int(s) for s in os.listdir(os.path.join(run_dir, "checkpoints")) if s.isdigit())
@@ -52,6 +53,7 @@ def test_two_iteration_ppo_run_writes_checkpoints(ppo_setup):
   assert float(jnp.max(jnp.abs(params[1]["params"]["Dense_0"]["kernel"]))) < 1.0
 
 
+@pytest.mark.slow   # compiles the env step and trains PPO
 def test_resume_restores_the_checkpointed_params_and_trains_the_remaining_steps(ppo_setup):
   cfg, env, run_dir, _ = ppo_setup
   _, template = ppo.init_params(cfg.ppo, env, cfg.seed)

@@ -30,6 +30,7 @@ def test_missing_dataset_message_gives_the_exact_command(tmp_path):
     residual.ensure_demos(cfg, audio=False, progress=False)
 
 
+@pytest.mark.slow   # trains the masked trajectory encoder twice
 def test_encoder_checkpoint_of_another_config_is_refused_naming_the_key(tmp_path):
   cfg = residual_config.get_config()
   cfg.workdir = str(tmp_path)
