@@ -17,11 +17,15 @@ the installed C MuJoCo in tests/test_tactile.py:
 Mesh geoms need an octree (`needsdf`) in C MuJoCo and are skipped without one, as here;
 meshes with an octree are refused, since this proxy has no octree distance.
 
+Optionally, `distance_offsets` maps geom names to functions [N, 3] -> [N] (taxels in that
+geom's frame) subtracted from its signed distance: a surface texture that only this proxy
+sees (`mjx_tactile.texture`). With none given, the proxy is C MuJoCo's sensor exactly.
+
 On top of the raw layer sit TacSL-style penalty forces and tactile images.
 """
 
 import dataclasses
-from typing import Sequence
+from typing import Callable, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -139,8 +143,15 @@ class TactileSensors:
     reading = sensors.read(mjx_data)          # TaxelReading [S, N], [S, N, 2]
   """
 
-  def __init__(self, mj_model: mujoco.MjModel, names: Sequence[str] | None = None):
+  def __init__(self, mj_model: mujoco.MjModel, names: Sequence[str] | None = None,
+               distance_offsets: Mapping[str, Callable[[jax.Array], jax.Array]] | None = None):
     m = mj_model
+    self._offsets = {}
+    for geom_name, offset in (distance_offsets or {}).items():
+      geom_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, geom_name)
+      if geom_id < 0:
+        raise ValueError(f"distance_offsets: unknown geom {geom_name!r}")
+      self._offsets[geom_id] = offset
     ids = [i for i in range(m.nsensor) if m.sensor_type[i] == mujoco.mjtSensor.mjSENS_TACTILE]
     all_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_SENSOR, i) or f"tactile{i}"
                  for i in ids]
@@ -227,6 +238,8 @@ class TactileSensors:
     for k, cand in enumerate(layout.candidates):
       local = (taxels - data.geom_xpos[cand.geom_id]) @ data.geom_xmat[cand.geom_id]
       dist = sdf.DISTANCE_BY_GEOM_TYPE[cand.geom_type](local, jnp.asarray(self._geom_size[cand.geom_id]))
+      if cand.geom_id in self._offsets:
+        dist = dist - self._offsets[cand.geom_id](local)
       pen = jnp.where(active[k], -jnp.minimum(dist, 0.0), 0.0)
       touching = pen > 0
       v_rel = v_sensor - self._point_velocity(data, cand.body_id, taxels)
