@@ -348,3 +348,241 @@ def test_lerobot_trains_act_on_the_export(tmp_path):
   result = subprocess.run(command, capture_output=True, text=True, timeout=600,
                           env=dict(os.environ, HF_HUB_OFFLINE="1", HF_DATASETS_OFFLINE="1"))
   assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+
+
+# ---------------------------------------------------------------- import
+
+def _assert_round_trip(imported: str, episodes: list[dict], images_exact: bool = True) -> None:
+  """The imported episode files hold the original arrays: floats within 1e-6 (the export
+  stores float32), PNG images exactly, mp4 images within the mp4 test's tolerance."""
+  files = manifest.check_dataset(imported)
+  assert len(files) == len(episodes)
+  for i, (path, original) in enumerate(zip(files, episodes)):
+    arrays, attrs = ep.read_episode(path)
+    for key in ("observations/qpos", "observations/ee_pose", "observations/gripper_pose",
+                "observations/ft", "action"):
+      np.testing.assert_allclose(arrays[key], original[key], rtol=1e-6, atol=1e-6, err_msg=key)
+    for pad, values in original["observations/tactile"].items():
+      np.testing.assert_allclose(arrays[f"observations/tactile/{pad}"], values, rtol=1e-6,
+                                 atol=1e-6, err_msg=pad)
+    np.testing.assert_array_equal(arrays["phase"], original["phase"])
+    assert arrays["phase"].dtype == np.int32
+    np.testing.assert_array_equal(arrays["observations/tactile_image/left"],
+                                  original["observations/tactile_image"]["left"])
+    camera = arrays["observations/images/top"]
+    assert camera.shape == original["observations/images"]["top"].shape
+    if images_exact:
+      np.testing.assert_array_equal(camera, original["observations/images"]["top"])
+    else:
+      assert np.abs(camera.astype(float) - original["observations/images"]["top"]).mean() < 4
+    assert not any(k.startswith(lerobot.EXTRA) for k in arrays)
+    assert attrs["fps"] == 20.0 and attrs["episode_index"] == i and attrs["task"] == lerobot.TASK
+    assert attrs["success"] is bool(i) and attrs["success_known"] and attrs["placeholders"] == []
+    assert attrs["embodiment"] == lerobot.IMPORT_EMBODIMENT and attrs["scene"] == lerobot.ROBOT_TYPE
+
+
+def _validates(directory: str, capsys) -> None:
+  from mjx_tactile import demos
+  assert manifest.validate_dataset(directory) == []
+  assert demos.main(["--validate", directory]) == 0
+  assert f"{directory}: valid" in capsys.readouterr().out
+
+
+def test_import_of_our_png_export_is_the_original(png_export, tmp_path, capsys):
+  episodes, _, out = png_export
+  summary = lerobot.import_dataset(str(out), str(tmp_path / "back"))
+  _assert_round_trip(str(tmp_path / "back"), episodes)
+  assert summary["origin"] == "mjx_tactile export" and summary["episodes"] == 2
+  assert summary["mapped"]["observation.state"] == "/observations/ee_pose"
+  assert summary["mapped"][PAD] == "/observations/tactile_image/left"
+  assert summary["extra"] == {} and summary["placeholders"] == [] and summary["dropped"] == []
+  _validates(str(tmp_path / "back"), capsys)
+
+
+def test_import_restores_the_environment_state_key(tmp_path):
+  episodes = _dataset(tmp_path / "src")
+  lerobot.export(str(tmp_path / "src"), str(tmp_path / "out"), video=False,
+                 environment_state="observations/tactile/left")
+  lerobot.import_dataset(str(tmp_path / "out"), str(tmp_path / "back"))
+  _assert_round_trip(str(tmp_path / "back"), episodes)
+
+
+@pytest.mark.skipif(lerobot.video_codec_problem() is not None,
+                    reason=f"mp4 export not testable here: {lerobot.video_codec_problem()}")
+def test_import_of_our_mp4_export_is_the_original_within_the_codec(tmp_path, capsys):
+  episodes = _dataset(tmp_path / "src")
+  info = lerobot.export(str(tmp_path / "src"), str(tmp_path / "out"), video=True)
+  assert info["features"][CAMERA]["dtype"] == "video"
+  lerobot.import_dataset(str(tmp_path / "out"), str(tmp_path / "back"))
+  _assert_round_trip(str(tmp_path / "back"), episodes, images_exact=False)
+  _validates(str(tmp_path / "back"), capsys)
+
+
+# A dataset recorded elsewhere, as lerobot 0.4.4 writes one: two episodes in two data files,
+# an unnamed pandas task index, no success column in meta/episodes.
+FOREIGN_LENGTHS = (3, 4)
+FOREIGN_TASKS = ["pick the cube", "place the cube"]
+
+
+def _png_cell(frame: np.ndarray) -> dict:
+  buffer = io.BytesIO()
+  Image.fromarray(frame).save(buffer, format="PNG")
+  return {"bytes": buffer.getvalue(), "path": None}
+
+
+def _foreign_dataset(root, version: str = "v3.0") -> dict:
+  """Writes the dataset; returns its frames by feature, per episode."""
+  rng = np.random.default_rng(1)
+  vector = lambda shape: {"dtype": "float32", "shape": shape, "names": None}
+  features = {"observation.state": vector([5]), "action": vector([6]),
+              "observation.environment_state": vector([3]), "next.reward": vector([1]),
+              "next.success": {"dtype": "bool", "shape": [1], "names": None},
+              "language": {"dtype": "string", "shape": [1], "names": None},
+              "observation.images.wrist": {"dtype": "image", "shape": [8, 10, 3],
+                                           "names": ["height", "width", "channels"]},
+              **{name: {"dtype": dtype, "shape": [1], "names": None}
+                 for name, dtype in DEFAULT_FEATURES.items()}}
+  frames, start, rows = [], 0, []
+  for e, t in enumerate(FOREIGN_LENGTHS):
+    episode = {"observation.state": rng.normal(size=(t, 5)).astype(np.float32),
+               "action": rng.normal(size=(t, 6)).astype(np.float32),
+               "observation.environment_state": rng.normal(size=(t, 3)).astype(np.float32),
+               "next.reward": rng.normal(size=t).astype(np.float32),
+               "next.success": np.arange(t) == t - 1 if e == 1 else np.zeros(t, bool),
+               "observation.images.wrist": rng.integers(0, 256, (t, 8, 10, 3), dtype=np.uint8)}
+    frames.append(episode)
+    table = {name: lerobot._column(values) for name, values in episode.items()
+             if name != "observation.images.wrist"}
+    table["observation.images.wrist"] = pa.array(
+        [_png_cell(f) for f in episode["observation.images.wrist"]], IMAGE_TYPE)
+    table |= {"language": pa.array(["go"] * t),
+              "timestamp": pa.array(np.arange(t) / 30.0, pa.float32()),
+              "frame_index": pa.array(np.arange(t)), "episode_index": pa.array(np.full(t, e)),
+              "index": pa.array(np.arange(start, start + t)), "task_index": pa.array(np.full(t, e))}
+    path = root / lerobot.DATA_PATH.format(chunk_index=0, file_index=e)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(pa.table(table), path)
+    rows.append({"episode_index": e, "tasks": [FOREIGN_TASKS[e]], "length": t,
+                 "data/chunk_index": 0, "data/file_index": e, "dataset_from_index": start,
+                 "dataset_to_index": start + t, "meta/episodes/chunk_index": 0,
+                 "meta/episodes/file_index": 0, "stats/action/mean": [0.0] * 6})
+    start += t
+  (root / "meta/episodes/chunk-000").mkdir(parents=True)
+  pq.write_table(pa.Table.from_pylist(rows), root / lerobot.EPISODES_PATH)
+  tasks = pa.table({"task_index": pa.array([0, 1]), "__index_level_0__": FOREIGN_TASKS})
+  pandas = {"index_columns": ["__index_level_0__"], "columns": []}
+  pq.write_table(tasks.replace_schema_metadata({"pandas": json.dumps(pandas)}),
+                 root / "meta/tasks.parquet")
+  info = {"codebase_version": version, "robot_type": "so100_follower", "total_episodes": 2,
+          "total_frames": start, "total_tasks": 2, "chunks_size": 1000, "fps": 30,
+          "splits": {"train": "0:2"}, "data_path": lerobot.DATA_PATH, "video_path": None,
+          "features": features}
+  (root / "meta/info.json").write_text(json.dumps(info))
+  return frames
+
+
+def test_foreign_dataset_imports_to_the_documented_keys(tmp_path, capsys):
+  frames = _foreign_dataset(tmp_path / "foreign")
+  summary = lerobot.import_dataset(str(tmp_path / "foreign"), str(tmp_path / "back"))
+  assert summary["origin"] == "foreign" and summary["frames"] == sum(FOREIGN_LENGTHS)
+  assert summary["mapped"] == {"observation.state": "/observations/qpos", "action": "/action",
+                               "observation.images.wrist": "/observations/images/wrist"}
+  assert summary["extra"] == {n: f"/observations/extra/{n}" for n in
+                              ("observation.environment_state", "next.reward", "next.success")}
+  assert summary["dropped"] == ["language"]
+  assert summary["placeholders"] == ["/observations/ee_pose", "/observations/ft",
+                                     "/observations/gripper_pose", "/observations/tactile/none",
+                                     "/phase"]
+  assert summary["success_known"]   # from next.success
+  files = manifest.check_dataset(str(tmp_path / "back"))
+  for e, (path, original) in enumerate(zip(files, frames)):
+    arrays, attrs = ep.read_episode(path)
+    t = FOREIGN_LENGTHS[e]
+    np.testing.assert_array_equal(arrays["observations/qpos"], original["observation.state"])
+    np.testing.assert_array_equal(arrays["action"], original["action"])
+    np.testing.assert_array_equal(arrays["observations/images/wrist"],
+                                  original["observation.images.wrist"])
+    np.testing.assert_array_equal(arrays["observations/extra/next.reward"],
+                                  original["next.reward"])
+    np.testing.assert_array_equal(arrays["observations/extra/observation.environment_state"],
+                                  original["observation.environment_state"])
+    assert arrays["observations/tactile/none"].shape == (t, 0, 4)
+    assert arrays["observations/ee_pose"].shape == (t, 7)
+    assert not arrays["observations/ee_pose"].any()
+    np.testing.assert_array_equal(arrays["phase"], np.full(t, lerobot.UNKNOWN_PHASE))
+    assert attrs["task"] == FOREIGN_TASKS[e] and attrs["episode_index"] == e
+    assert attrs["success"] is (e == 1) and attrs["fps"] == 30.0
+    assert attrs["scene"] == "so100_follower" and attrs["embodiment"] == "lerobot-import"
+    assert "/phase" in ["/" + k for k in attrs["placeholders"]]
+  _validates(str(tmp_path / "back"), capsys)
+
+
+def test_without_success_it_is_unknown(tmp_path):
+  _foreign_dataset(tmp_path / "foreign")
+  info = json.loads((tmp_path / "foreign/meta/info.json").read_text())
+  del info["features"]["next.success"]
+  (tmp_path / "foreign/meta/info.json").write_text(json.dumps(info))
+  summary = lerobot.import_dataset(str(tmp_path / "foreign"), str(tmp_path / "back"))
+  assert not summary["success_known"]
+  _, attrs = ep.read_episode(manifest.check_dataset(str(tmp_path / "back"))[1])
+  assert attrs["success"] is False and attrs["success_known"] is False
+
+
+def test_bad_input_errors_name_the_file_and_field(tmp_path, monkeypatch):
+  root = tmp_path / "foreign"
+  with pytest.raises(lerobot.LeRobotFormatError, match=r"meta/info.json: missing"):
+    lerobot.import_dataset(str(root), str(tmp_path / "a"))
+  _foreign_dataset(root, version="v2.1")
+  with pytest.raises(lerobot.LeRobotFormatError, match=r"codebase_version is 'v2.1'.*v3.0 only"):
+    lerobot.import_dataset(str(root), str(tmp_path / "a"))
+  shutil.rmtree(root)
+  _foreign_dataset(root)
+  os.rename(root / "data/chunk-000/file-001.parquet", tmp_path / "moved.parquet")
+  with pytest.raises(lerobot.LeRobotFormatError,
+                     match=r"chunk-000/file-001.parquet: missing data file .*episode 1"):
+    lerobot.import_dataset(str(root), str(tmp_path / "a"))
+  os.rename(tmp_path / "moved.parquet", root / "data/chunk-000/file-001.parquet")
+  rows = pq.read_table(root / lerobot.EPISODES_PATH).to_pylist()
+  rows[1]["episode_index"] = 2
+  pq.write_table(pa.Table.from_pylist(rows), root / lerobot.EPISODES_PATH)
+  with pytest.raises(lerobot.LeRobotFormatError, match=r"meta/episodes: episode indices must "
+                     r"be 0..1 without gaps; missing \[1\]"):
+    lerobot.import_dataset(str(root), str(tmp_path / "a"))
+  assert not (tmp_path / "a").exists()   # refused before the output was touched
+
+
+def test_video_feature_without_pyav_names_feature_and_install(tmp_path, monkeypatch):
+  _dataset(tmp_path / "src")
+  if lerobot.video_codec_problem() is None:
+    lerobot.export(str(tmp_path / "src"), str(tmp_path / "out"), video=True)
+  else:   # an export with a video feature, as one from a machine with PyAV would be
+    lerobot.export(str(tmp_path / "src"), str(tmp_path / "out"), video=False)
+    info = json.loads((tmp_path / "out/meta/info.json").read_text())
+    info["features"][CAMERA]["dtype"] = "video"
+    (tmp_path / "out/meta/info.json").write_text(json.dumps(info))
+  monkeypatch.setattr(lerobot, "_pyav_installed", lambda: False)
+  with pytest.raises(lerobot.LeRobotFormatError,
+                     match=rf"feature '{CAMERA}' is an mp4 video feature .*pip install"):
+    lerobot.import_dataset(str(tmp_path / "out"), str(tmp_path / "back"))
+
+
+def test_existing_output_is_refused_unless_overwrite(png_export, tmp_path):
+  _, _, out = png_export
+  (tmp_path / "back").mkdir()
+  (tmp_path / "back" / "episode_00009.hdf5").write_bytes(b"old")
+  with pytest.raises(lerobot.LeRobotFormatError, match=r"back: not empty .*--overwrite"):
+    lerobot.import_dataset(str(out), str(tmp_path / "back"))
+  lerobot.import_dataset(str(out), str(tmp_path / "back"), overwrite=True)
+  assert len(manifest.check_dataset(str(tmp_path / "back"))) == 2   # the old file is gone
+  (tmp_path / "back" / "notes.txt").write_text("mine")
+  with pytest.raises(lerobot.LeRobotFormatError, match=r"notes.txt.*not a dataset's files"):
+    lerobot.import_dataset(str(out), str(tmp_path / "back"), overwrite=True)
+
+
+def test_command_line_export_and_import(tmp_path, capsys):
+  _dataset(tmp_path / "src")
+  assert lerobot.main(["export", str(tmp_path / "src"), str(tmp_path / "out"), "--no-video"]) == 0
+  assert lerobot.main(["import", str(tmp_path / "out"), str(tmp_path / "back")]) == 0
+  assert json.loads(capsys.readouterr().out.split("\n", 1)[1])["episodes"] == 2
+  assert lerobot.main(["import", str(tmp_path / "out"), str(tmp_path / "back")]) == 1
+  assert "--overwrite" in capsys.readouterr().err

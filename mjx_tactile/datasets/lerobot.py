@@ -1,6 +1,9 @@
 """Export a dataset of episode files to the LeRobot v3.0 layout that lerobot 0.4.4 reads,
-trains on (`lerobot-train`) and edits (`aggregate_datasets`, `delete_episodes`), without
-PyTorch.
+trains on (`lerobot-train`) and edits (`aggregate_datasets`, `delete_episodes`), and import
+a LeRobot v3.0 dataset back into episode files, without PyTorch.
+
+  python -m mjx_tactile.datasets.lerobot export DIR OUT [--video/--no-video]
+  python -m mjx_tactile.datasets.lerobot import LEROBOT_DIR OUT [--overwrite]
 
   out/data/chunk-000/file-000.parquet            one row per frame, all episodes
   out/videos/<image key>/chunk-000/file-000.mp4  all episodes' frames, when encoded as video
@@ -23,15 +26,24 @@ frames under 25 px wide, and LeRobot's delete_episodes re-encodes videos with it
 Stats follow lerobot.datasets.compute_stats: per episode (images: per channel over the
 frames LeRobot samples, scaled to [0, 1]), quantiles from a 5000-bin histogram, and the
 dataset's stats are the episodes' aggregated by count (quantiles as count-weighted means).
+
+Import (`import_dataset`): our own export (robot_type ROBOT_TYPE) maps back to the keys it
+came from by the tables the export uses (VECTORS, TACTILE_SOURCE, IMAGE_SOURCES, and
+info.json's ENVIRONMENT_STATE_SOURCE); a dataset recorded elsewhere maps to the closest
+layout (FOREIGN, FOREIGN_IMAGES), keeps other numeric features under EXTRA and fills the
+keys the layout requires with listed placeholders. `import_dataset`'s docstring has the rest.
 """
 
+import argparse
 import io
 import json
 import os
+import sys
 import warnings
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from core.files import atomic_path, write_json
@@ -51,8 +63,11 @@ VECTORS = {
     "observation.qpos": ("observations/qpos", None),
     "action": ("action", None),
 }
+TACTILE_SOURCE = ("observations/tactile/", "observation.tactile.")   # pads, [N, 4] -> [N * 4]
 IMAGE_SOURCES = {"observations/images/": "observation.images.",
                  "observations/tactile_image/": "observation.images.tactile_"}
+# info.json key naming the episode key exported as observation.environment_state
+ENVIRONMENT_STATE_SOURCE = "environment_state_source"
 IMAGE_NAMES = ["height", "width", "channels"]
 
 # lerobot/datasets/compute_stats.py and utils.py (0.4.4)
@@ -154,8 +169,8 @@ def _vector_names(arrays: dict, environment_state: str | None) -> dict[str, tupl
     if key != environment_state:
       features[name] = (key, names)
   for key in sorted(arrays):
-    if key.startswith("observations/tactile/") and key != environment_state:
-      features[f"observation.tactile.{key.rsplit('/', 1)[1]}"] = (key, None)
+    if key.startswith(TACTILE_SOURCE[0]) and key != environment_state:
+      features[TACTILE_SOURCE[1] + key[len(TACTILE_SOURCE[0]):]] = (key, None)
   if environment_state is not None:
     features[ENVIRONMENT_STATE] = (environment_state, None)
   return features
@@ -417,6 +432,462 @@ def _export(files: list[str], out: str, video: bool, environment_state: str | No
       "splits": {"train": f"0:{len(files)}"}, "data_path": DATA_PATH,
       "video_path": VIDEO_PATH if writers else None, "features": features,
   }
+  if environment_state is not None:   # so that import_dataset restores it to its own key
+    info[ENVIRONMENT_STATE_SOURCE] = environment_state
   for name, content in (("info.json", info), ("stats.json", stats)):
     write_json(os.path.join(out, "meta", name), content, indent=2)
   return info
+
+
+# ---------------------------------------------------------------- import
+
+IMPORT_EMBODIMENT = "lerobot-import"
+IMPORT_ATTRS = episode_files.REQUIRED_ATTRS + ("episode_index", "task", "success_known",
+                                               "placeholders")
+EXTRA = "observations/extra/"
+# per-frame bookkeeping columns the episode layout does not keep (its order and fps restate them)
+STRUCTURAL = ("timestamp", "frame_index", "episode_index", "index", "task_index")
+# a dataset recorded elsewhere: its state is the robot's joint state
+FOREIGN = {"observation.state": "observations/qpos", "action": "action"}
+FOREIGN_IMAGES = ("observation.images.", "observations/images/")
+TACTILE_IMAGES = "observations/tactile_image/"
+PLACEHOLDER_PAD = "observations/tactile/none"   # [T, 0, 4]: no taxels
+UNKNOWN_PHASE = -1
+VIDEO_TOLERANCE_S = 1e-4   # LeRobotDataset's tolerance_s default
+CONVERT_V21 = "python -m lerobot.datasets.v30.convert_dataset_v21_to_v30 (lerobot 0.4.4)"
+
+
+class LeRobotFormatError(ValueError):
+  """A LeRobot dataset directory this importer cannot read; the message names the file and
+  the field."""
+
+
+def _read_info(root: str) -> dict:
+  path = os.path.join(root, "meta", "info.json")
+  if not os.path.isfile(path):
+    raise LeRobotFormatError(f"{path}: missing, so {root} is not a LeRobot dataset directory")
+  info, problem = manifest.read_object(path)
+  if problem:
+    raise LeRobotFormatError(problem)
+  version = info.get("codebase_version")
+  if version != "v3.0":
+    raise LeRobotFormatError(
+        f"{path}: codebase_version is {version!r}; this importer reads v3.0 only (convert a "
+        f"v2.1 dataset with {CONVERT_V21})")
+  for key, kind in (("features", dict), ("fps", (int, float)), ("data_path", str)):
+    if not isinstance(info.get(key), kind) or isinstance(info.get(key), bool):
+      raise LeRobotFormatError(f"{path}: field {key!r} missing or not a {kind}, got "
+                               f"{info.get(key)!r}")
+  if info["fps"] <= 0:
+    raise LeRobotFormatError(f"{path}: field 'fps' must be > 0, got {info['fps']}")
+  for name, feature in info["features"].items():
+    if not (isinstance(feature, dict) and isinstance(feature.get("dtype"), str)
+            and isinstance(feature.get("shape"), list)):
+      raise LeRobotFormatError(f"{path}: features[{name!r}] must have a dtype and a shape, got "
+                               f"{json.dumps(feature)[:80]}")
+  return info
+
+
+def _parquet_files(root: str, relative: str) -> list[str]:
+  directory = os.path.join(root, relative)
+  files = sorted(os.path.join(directory, chunk, name)
+                 for chunk in (os.listdir(directory) if os.path.isdir(directory) else [])
+                 if chunk.startswith("chunk-") and os.path.isdir(os.path.join(directory, chunk))
+                 for name in os.listdir(os.path.join(directory, chunk))
+                 if name.startswith("file-") and name.endswith(".parquet"))
+  if not files:
+    raise LeRobotFormatError(f"{directory}: no chunk-*/file-*.parquet files")
+  return files
+
+
+def _read_episode_rows(root: str, info: dict) -> list[dict]:
+  """meta/episodes rows (without their stats columns), sorted by episode_index; they must
+  number 0..E-1 and say where each episode's frames are."""
+  rows = []
+  for path in _parquet_files(root, "meta/episodes"):
+    schema = pq.read_schema(path)
+    table = pq.read_table(path, columns=[c for c in schema.names if not c.startswith("stats/")])
+    for column in ("episode_index", "length", "dataset_from_index", "dataset_to_index",
+                   "data/chunk_index", "data/file_index"):
+      if column not in table.column_names:
+        raise LeRobotFormatError(f"{path}: no column {column!r} (a v3.0 episodes file has it)")
+    rows += [dict(r, _file=path) for r in table.to_pylist()]
+  rows.sort(key=lambda r: r["episode_index"])
+  if not rows:
+    raise LeRobotFormatError(f"{os.path.join(root, 'meta/episodes')}: lists no episodes")
+  indices = [r["episode_index"] for r in rows]
+  if indices != list(range(len(rows))):
+    missing = sorted(set(range(max(indices) + 1)) - set(indices))
+    repeated = sorted({i for i in indices if indices.count(i) > 1})
+    raise LeRobotFormatError(
+        f"{os.path.join(root, 'meta/episodes')}: episode indices must be 0..{len(rows) - 1} "
+        f"without gaps; " + (f"missing {missing[:10]}" if missing else f"repeated {repeated[:10]}"))
+  path = os.path.join(root, "meta", "info.json")
+  frames = sum(r["length"] for r in rows)
+  for field, listed, what in (("total_episodes", len(rows), "episodes"),
+                              ("total_frames", frames, "frames")):
+    if info.get(field) is not None and info[field] != listed:
+      raise LeRobotFormatError(f"{path}: {field} is {info[field]} but meta/episodes lists "
+                               f"{listed} {what}")
+  for r in rows:
+    if r["length"] != r["dataset_to_index"] - r["dataset_from_index"] or r["length"] < 1:
+      raise LeRobotFormatError(
+          f"{r['_file']}: episode {r['episode_index']}: length {r['length']} but frames "
+          f"{r['dataset_from_index']}..{r['dataset_to_index']}")
+  return rows
+
+
+def _read_tasks(root: str) -> dict[int, str]:
+  """task_index -> task. LeRobot writes a pandas frame indexed by the task string (the index
+  column named "task", or pandas' default "__index_level_0__")."""
+  path = os.path.join(root, "meta", "tasks.parquet")
+  if not os.path.isfile(path):
+    raise LeRobotFormatError(f"{path}: missing (every v3.0 dataset has its tasks there)")
+  table = pq.read_table(path)
+  pandas = json.loads((table.schema.metadata or {}).get(b"pandas", b"{}"))
+  names = ["task"] + [c for c in pandas.get("index_columns", []) if isinstance(c, str)]
+  column = next((c for c in names if c in table.column_names), None)
+  if column is None or "task_index" not in table.column_names:
+    raise LeRobotFormatError(f"{path}: needs a task_index column and the task strings (column "
+                             f"or index 'task'); it has {table.column_names}")
+  return dict(zip(table["task_index"].to_pylist(), table[column].to_pylist()))
+
+
+def _ours(info: dict) -> bool:
+  return info.get("robot_type") == ROBOT_TYPE
+
+
+def _feature_keys(info: dict) -> dict[str, str]:
+  """LeRobot feature -> episode key, for every feature the import keeps. Our own export is
+  inverted with the export's tables; a dataset from elsewhere maps its state, action and
+  images (FOREIGN, FOREIGN_IMAGES), and every other numeric feature to EXTRA + its name."""
+  keys = {}
+  ours = _ours(info)
+  inverse = {name: key for name, (key, _) in VECTORS.items()} if ours else dict(FOREIGN)
+  if ours and ENVIRONMENT_STATE_SOURCE in info:
+    inverse[ENVIRONMENT_STATE] = info[ENVIRONMENT_STATE_SOURCE]
+  images = ([(to, key) for key, to in IMAGE_SOURCES.items()] if ours else [FOREIGN_IMAGES])
+  images.sort(key=lambda pair: -len(pair[0]))   # observation.images.tactile_ before .images.
+  for name, feature in info["features"].items():
+    if name in STRUCTURAL or (ours and name == "next.success"):
+      continue
+    if feature["dtype"] in ("image", "video"):
+      prefix = next((p for p in images if name.startswith(p[0])), None)
+      keys[name] = prefix[1] + name[len(prefix[0]):] if prefix else EXTRA + name
+    elif name in inverse:
+      keys[name] = inverse[name]
+    elif ours and name.startswith(TACTILE_SOURCE[1]):
+      keys[name] = TACTILE_SOURCE[0] + name[len(TACTILE_SOURCE[1]):]
+    elif ours and name == "phase":
+      keys[name] = "phase"
+    elif _numeric(feature["dtype"]):
+      keys[name] = EXTRA + name
+  return keys
+
+
+def _numeric(dtype: str) -> bool:
+  try:
+    return np.dtype(dtype).kind in "biuf"
+  except TypeError:
+    return False
+
+
+def _values(column: pa.ChunkedArray, shape: list[int], where: str) -> np.ndarray:
+  """A list-of-lists column -> [T, *shape] (shape [1]: [T])."""
+  array = column.combine_chunks()
+  if array.null_count:
+    raise LeRobotFormatError(f"{where}: {array.null_count} null values")
+  n = len(array)
+  while pa.types.is_list(array.type) or pa.types.is_large_list(array.type) or (
+      pa.types.is_fixed_size_list(array.type)):
+    array = array.flatten()
+  values = array.to_numpy(zero_copy_only=False)
+  try:
+    return values.reshape([n] if shape == [1] else [n] + list(shape))
+  except ValueError:
+    raise LeRobotFormatError(f"{where}: {values.size} values in {n} frames do not fit the "
+                             f"feature's shape {shape}") from None
+
+
+def _image_frames(column: pa.ChunkedArray, root: str, where: str) -> np.ndarray:
+  """PNG (or other PIL-readable) image cells {bytes, path} -> [T, H, W, 3] uint8."""
+  from PIL import Image
+  frames = []
+  for cell in column.to_pylist():
+    if cell is None or (cell.get("bytes") is None and cell.get("path") is None):
+      raise LeRobotFormatError(f"{where}: an empty image cell")
+    source = (io.BytesIO(cell["bytes"]) if cell.get("bytes") is not None
+              else os.path.join(root, cell["path"]))
+    with Image.open(source) as image:
+      frames.append(np.asarray(image.convert("RGB")))
+  return np.stack(frames)
+
+
+def _video_frames(path: str, timestamps: np.ndarray, where: str) -> np.ndarray:
+  """The frames of the mp4 at `path` shown at `timestamps` [T] (s, ascending): [T, H, W, 3]
+  uint8, each the decoded frame within VIDEO_TOLERANCE_S, as LeRobot's decoder picks it."""
+  import av
+  decoded_t, decoded = [], []
+  with av.open(path) as container:
+    stream = container.streams.video[0]
+    container.seek(int(timestamps[0] / stream.time_base), stream=stream, backward=True,
+                   any_frame=False)
+    for frame in container.decode(stream):
+      t = float(frame.pts * frame.time_base)
+      if t > timestamps[-1] + VIDEO_TOLERANCE_S:
+        break
+      if t >= timestamps[0] - VIDEO_TOLERANCE_S:
+        decoded_t.append(t)
+        decoded.append(frame.to_ndarray(format="rgb24"))
+  if not decoded:
+    raise LeRobotFormatError(f"{where}: {path} has no frames at {timestamps[0]:.4f} s to "
+                             f"{timestamps[-1]:.4f} s")
+  decoded_t = np.asarray(decoded_t)
+  nearest = np.abs(decoded_t[None] - timestamps[:, None]).argmin(axis=1)
+  off = np.abs(decoded_t[nearest] - timestamps)
+  if off.max() > VIDEO_TOLERANCE_S:
+    i = int(off.argmax())
+    raise LeRobotFormatError(f"{where}: {path} has no frame at {timestamps[i]:.4f} s (nearest "
+                             f"{decoded_t[nearest[i]]:.4f} s, tolerance {VIDEO_TOLERANCE_S} s)")
+  return np.stack([decoded[i] for i in nearest])
+
+
+def _pyav_installed() -> bool:
+  try:
+    import av  # noqa: F401
+  except ImportError:
+    return False
+  return True
+
+
+def _prepare_out(out: str, overwrite: bool) -> None:
+  """Refuse a non-empty `out` unless `overwrite`; then remove its dataset files, manifest
+  first (so that a half-replaced dataset is incomplete, never a mix that passes)."""
+  if os.path.exists(out) and not os.path.isdir(out):
+    raise LeRobotFormatError(f"{out}: exists and is not a directory")
+  entries = [] if not os.path.isdir(out) else sorted(
+      e for e in os.listdir(out) if not e.endswith(manifest.TEMPORARY_SUFFIX))
+  if entries and not overwrite:
+    raise LeRobotFormatError(f"{out}: not empty ({len(entries)} entries); pass --overwrite "
+                             "(overwrite=True) to replace the dataset in it")
+  ours = {manifest.MANIFEST, manifest.INDEX, manifest.PLAN, "summary.json", "summary.png"}
+  foreign = [e for e in entries if e not in ours and not e.endswith(".hdf5")]
+  if foreign:
+    raise LeRobotFormatError(f"{out}: holds {foreign[:5]}, which are not a dataset's files; "
+                             "choose another output directory")
+  for name in sorted(entries, key=lambda e: e != manifest.MANIFEST) + [
+      os.path.basename(p) for p in manifest.temporary_files(out)]:
+    os.remove(os.path.join(out, name))
+  os.makedirs(out, exist_ok=True)
+
+
+def import_dataset(lerobot_dir: str, out_dir: str, *, overwrite: bool = False) -> dict:
+  """Read the LeRobot v3.0 dataset in `lerobot_dir` into episode files in `out_dir` (the
+  episode layout, metadata.json and, last, manifest.json); returns the summary (also
+  written to summary.json): which feature went to which key, what was kept under
+  /observations/extra, which required keys are placeholders, and whether success is known.
+
+  Our own export (robot_type ROBOT_TYPE) maps back to its original keys by the export's
+  tables. A dataset from elsewhere: observation.state -> /observations/qpos, action ->
+  /action, observation.images.<cam> -> /observations/images/<cam> [T, H, W, 3] uint8, every
+  other numeric feature -> /observations/extra/<feature name> (string features are dropped,
+  and listed). Keys the episode layout requires and the dataset lacks are placeholders,
+  listed in the `placeholders` attribute: zeros of the layout's width (/observations/qpos
+  [T, 0]), /phase -1 and a pad /observations/tactile/none with no taxels [T, 0, 4].
+  Attributes: fps from info.json, `task` (the episode's first task), episode_index,
+  success from meta/episodes' `success` column or any `next.success` frame, else False
+  with `success_known` False, embodiment IMPORT_EMBODIMENT, scene the robot_type, seed 0
+  (LeRobot records none). The manifest declares every key's per-frame shape, so an action
+  of another width than 6 validates; episodes.read_episode, which checks the fixed layout,
+  refuses it. Bad input raises LeRobotFormatError naming the file and field, before
+  `out_dir` is touched."""
+  info = _read_info(lerobot_dir)
+  rows = _read_episode_rows(lerobot_dir, info)
+  tasks = _read_tasks(lerobot_dir)
+  features = info["features"]
+  keys = _feature_keys(info)
+  dropped = sorted(n for n in features if n not in keys and n not in STRUCTURAL
+                   and not (_ours(info) and n == "next.success"))
+  videos = [n for n in keys if features[n]["dtype"] == "video"]
+  if videos and not _pyav_installed():
+    raise LeRobotFormatError(
+        f"{lerobot_dir}: feature {videos[0]!r} is an mp4 video feature and decoding it needs "
+        "PyAV, which is not installed: pip install 'mjx-tactile[video]' (or pip install av)")
+  data_files = {}
+  for r in rows:
+    path = os.path.join(lerobot_dir, info["data_path"].format(
+        chunk_index=r["data/chunk_index"], file_index=r["data/file_index"]))
+    if not os.path.isfile(path):
+      raise LeRobotFormatError(f"{path}: missing data file (meta/episodes places episode "
+                               f"{r['episode_index']}'s frames in it)")
+    data_files[r["episode_index"]] = path
+    for name in videos:
+      if not isinstance(info.get("video_path"), str) or f"videos/{name}/chunk_index" not in r:
+        raise LeRobotFormatError(f"{r['_file']}: video feature {name!r} needs info.json's "
+                                 f"video_path and columns videos/{name}/*")
+      video = os.path.join(lerobot_dir, info["video_path"].format(
+          video_key=name, chunk_index=r[f"videos/{name}/chunk_index"],
+          file_index=r[f"videos/{name}/file_index"]))
+      if not os.path.isfile(video):
+        raise LeRobotFormatError(f"{video}: missing video file of feature {name!r} (episode "
+                                 f"{r['episode_index']})")
+  _prepare_out(out_dir, overwrite)
+  command = (f"python -m mjx_tactile.datasets.lerobot import {lerobot_dir} {out_dir} "
+             "--overwrite")
+  manifest.write_plan(out_dir, {"remedy": f"re-import it with: {command}",
+                                "source": os.path.abspath(lerobot_dir)})
+  files, shapes, placeholders, success_known = [], None, set(), []
+  table, table_path = None, None
+  for r in rows:
+    e = r["episode_index"]
+    if data_files[e] != table_path:
+      table_path, table = data_files[e], pq.read_table(data_files[e])
+    episode, attrs, missing = _import_episode(lerobot_dir, info, keys, tasks, r, table,
+                                              table_path)
+    placeholders |= set(missing)
+    success_known.append(attrs["success_known"])
+    step_shapes = {k: list(np.shape(v)[1:]) for k, v in _flat(episode).items()}
+    if shapes is None:
+      shapes = step_shapes
+    elif step_shapes != shapes:
+      raise LeRobotFormatError(f"{table_path}: episode {e}'s per-frame shapes {step_shapes} "
+                               f"differ from episode 0's {shapes}")
+    path = os.path.join(out_dir, f"episode_{e:05d}.hdf5")
+    episode_files.write_episode(path, episode, attrs)
+    files.append(path)
+  layouts = {k[len(TACTILE_SOURCE[0]):]: {"taxels": shape[0]} for k, shape in shapes.items()
+             if k.startswith(TACTILE_SOURCE[0]) and k != PLACEHOLDER_PAD}
+  episode_files.write_index(out_dir, layouts)
+  summary = {
+      "source": os.path.abspath(lerobot_dir), "out": os.path.abspath(out_dir),
+      "origin": "mjx_tactile export" if _ours(info) else "foreign",
+      "robot_type": info.get("robot_type"), "fps": info["fps"], "episodes": len(rows),
+      "frames": int(sum(r["length"] for r in rows)),
+      "mapped": {n: "/" + k for n, k in keys.items() if not k.startswith(EXTRA)},
+      "extra": {n: "/" + k for n, k in keys.items() if k.startswith(EXTRA)},
+      "dropped": dropped, "placeholders": ["/" + k for k in sorted(placeholders)],
+      "success_known": all(success_known),
+  }
+  write_json(os.path.join(out_dir, "summary.json"), summary, indent=2)
+  manifest.write_manifest(out_dir, files, shapes, IMPORT_ATTRS, command)
+  return summary
+
+
+def _flat(episode: dict) -> dict[str, np.ndarray]:
+  out = {}
+  for key, value in episode.items():
+    if isinstance(value, dict):
+      out |= {f"{key}/{sub}": v for sub, v in value.items()}
+    else:
+      out[key] = value
+  return out
+
+
+def _import_episode(root: str, info: dict, keys: dict[str, str], tasks: dict[int, str],
+                    row: dict, table: pa.Table, table_path: str) -> tuple[dict, dict, list]:
+  """(arrays by key, attrs, placeholder keys) of one episode."""
+  e, features = row["episode_index"], info["features"]
+  frames = table.filter(pc.equal(table["episode_index"], e))
+  if "frame_index" in frames.column_names:
+    frames = frames.sort_by("frame_index")
+  t = frames.num_rows
+  if t != row["length"]:
+    raise LeRobotFormatError(f"{table_path}: episode {e} has {t} frames, {row['_file']} says "
+                             f"{row['length']}")
+  fps = float(info["fps"])
+  timestamps = (np.asarray(frames["timestamp"].to_numpy(), np.float64)
+                if "timestamp" in frames.column_names else np.arange(t) / fps)
+  arrays = {}
+  for name, key in keys.items():
+    where = f"{table_path}: episode {e}: feature {name!r}"
+    feature = features[name]
+    if feature["dtype"] == "video":
+      video = os.path.join(root, info["video_path"].format(
+          video_key=name, chunk_index=row[f"videos/{name}/chunk_index"],
+          file_index=row[f"videos/{name}/file_index"]))
+      values = _video_frames(video, row[f"videos/{name}/from_timestamp"] + timestamps, where)
+    elif name not in frames.column_names:
+      raise LeRobotFormatError(f"{where}: info.json declares it but the data file has no "
+                               "such column")
+    elif feature["dtype"] == "image":
+      values = _image_frames(frames[name], root, where)
+    else:
+      values = _values(frames[name], feature["shape"], where)
+    if key.startswith(TACTILE_IMAGES):   # exported as one channel repeated: [T, H, W]
+      values = np.round(values.astype(np.float32).mean(-1)).astype(np.uint8)
+    elif key.startswith(TACTILE_SOURCE[0]):
+      values = values.reshape(t, -1, len(episode_files.TACTILE_CHANNELS))
+    elif key == "phase":
+      values = values.astype(np.int32)
+    arrays[key] = values
+  placeholders = []
+  for key in episode_files.REQUIRED:
+    if key not in arrays:
+      width = episode_files.LAYOUT[key]
+      arrays[key] = (np.full(t, UNKNOWN_PHASE, np.int32) if key == "phase" else
+                     np.zeros((t, *(0 if w is None else w for w in width)), np.float32))
+      placeholders.append(key)
+  if not any(k.startswith(TACTILE_SOURCE[0]) for k in arrays):
+    arrays[PLACEHOLDER_PAD] = np.zeros((t, 0, len(episode_files.TACTILE_CHANNELS)), np.float32)
+    placeholders.append(PLACEHOLDER_PAD)
+  episode = {}
+  for key, value in arrays.items():   # pads and images as the writer's {name: array} groups
+    group = next((g for g in (TACTILE_SOURCE[0], *IMAGE_SOURCES) if key.startswith(g)), None)
+    if group:
+      episode.setdefault(group.rstrip("/"), {})[key[len(group):]] = value
+    else:
+      episode[key] = value
+  names = row.get("tasks") or [tasks.get(i) for i in
+                               dict.fromkeys(frames["task_index"].to_pylist())]
+  if not names or names[0] is None:
+    raise LeRobotFormatError(f"{table_path}: episode {e}: its task index is not in "
+                             f"{os.path.join(root, 'meta/tasks.parquet')}")
+  success = row.get("success")
+  if success is None and "next.success" in features and "next.success" in frames.column_names:
+    success = bool(np.any(frames["next.success"].to_numpy(zero_copy_only=False)))
+  attrs = {"scene": info.get("robot_type") or "lerobot", "embodiment": IMPORT_EMBODIMENT,
+           "seed": 0, "success": bool(success), "success_known": success is not None,
+           "fps": fps, "episode_index": int(e), "task": str(names[0]),
+           "placeholders": placeholders,
+           "config": {"source": os.path.abspath(root), "codebase_version": "v3.0",
+                      "robot_type": info.get("robot_type"), "tasks": list(names),
+                      "features": {n: k for n, k in keys.items()}}}
+  return episode, attrs, placeholders
+
+
+# ---------------------------------------------------------------- command line
+
+def main(argv=None) -> int:
+  parser = argparse.ArgumentParser(prog="python -m mjx_tactile.datasets.lerobot",
+                                   description=__doc__.split("\n\n")[0])
+  commands = parser.add_subparsers(dest="command", required=True)
+  export_parser = commands.add_parser("export", help="episode files -> LeRobot v3.0")
+  export_parser.add_argument("src", help="complete dataset directory (episode files)")
+  export_parser.add_argument("out", help="LeRobot dataset directory to write")
+  export_parser.add_argument("--video", action=argparse.BooleanOptionalAction, default=None,
+                             help="images as mp4 (--video) or PNG (--no-video); default: mp4 "
+                                  "when PyAV can encode it")
+  export_parser.add_argument("--environment-state", metavar="KEY",
+                             help="episode key exported as observation.environment_state, "
+                                  "e.g. observations/tactile/left")
+  import_parser = commands.add_parser("import", help="LeRobot v3.0 -> episode files")
+  import_parser.add_argument("src", help="LeRobot v3.0 dataset directory")
+  import_parser.add_argument("out", help="dataset directory to write (empty, or --overwrite)")
+  import_parser.add_argument("--overwrite", action="store_true",
+                             help="replace the dataset in OUT")
+  args = parser.parse_args(argv)
+  try:
+    if args.command == "export":
+      info = export(args.src, args.out, video=args.video,
+                    environment_state=args.environment_state)
+      print(f"LeRobot v3.0 export of {info['total_episodes']} episodes written to {args.out}")
+    else:
+      print(json.dumps(import_dataset(args.src, args.out, overwrite=args.overwrite), indent=2))
+  except (ValueError, OSError, RuntimeError) as e:
+    print(f"error: {e}", file=sys.stderr)
+    return 1
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
