@@ -111,9 +111,11 @@ def main(argv=None):
     keys = rng.normal(size=(m, args.dim)).astype(np.float32)
     qps, idx = bench_jax(keys, queries, args.chunk)
     check = min(256, len(queries))   # recall of the JAX result against NumPy brute force
-    sq = (queries[:check] ** 2).sum(1)[:, None] - 2 * queries[:check] @ keys.T + (keys ** 2).sum(1)[None]
+    sq = ((queries[:check] ** 2).sum(1)[:, None] - 2 * queries[:check] @ keys.T
+          + (keys ** 2).sum(1)[None])
     recall_jax = float(np.mean(np.argmin(sq, axis=1) == idx[:check]))
-    line = f"M={m:>9,}: JAX exact knn {qps:,.0f} q/s, recall@1 {recall_jax:.3f} (vs NumPy, {check} queries)"
+    line = (f"M={m:>9,}: JAX exact knn {qps:,.0f} q/s, recall@1 {recall_jax:.3f} "
+            f"(vs NumPy, {check} queries)")
     peers = bench_faiss(keys, queries, idx)
     if peers is None:
       line += " | faiss-cpu: not installed"

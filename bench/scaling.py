@@ -46,7 +46,8 @@ def _rate(fn, args, work: float, repeats: int = 3) -> float:
 def env_rate(n: int, envs_per_device: int, steps: int) -> float:
   env = mjx_tactile.make("PegInsertion")
   mesh, batch = _mesh(n), envs_per_device * n
-  keys = jax.device_put(jax.random.split(jax.random.PRNGKey(0), batch), NamedSharding(mesh, P("data")))
+  keys = jax.device_put(jax.random.split(jax.random.PRNGKey(0), batch),
+                        NamedSharding(mesh, P("data")))
   state = jax.jit(jax.vmap(env.reset))(keys)
 
   @jax.jit
@@ -107,14 +108,16 @@ def main(argv=None):
   print(f"devices: {total} x {d.platform}:{getattr(d, 'device_kind', d)}")
   benches = {"env": ("env steps/s", lambda n: env_rate(n, args.envs, args.steps)),
              "encoder": ("encoder windows/s", lambda n: encoder_rate(n, args.batch, args.steps)),
-             "knn": ("kNN query-key pairs/s", lambda n: knn_rate(n, args.keys, args.queries, args.dim))}
+             "knn": ("kNN query-key pairs/s",
+                     lambda n: knn_rate(n, args.keys, args.queries, args.dim))}
   for name in args.only:
     label, fn = benches[name]
     base = None
     for n in counts:
       rate = fn(n)
       base = base or rate
-      print(f"{label:>22} | {n} devices: {rate:,.1f} | efficiency {rate / (n * base):.1%}", flush=True)
+      print(f"{label:>22} | {n} devices: {rate:,.1f} | efficiency {rate / (n * base):.1%}",
+            flush=True)
 
 
 if __name__ == "__main__":

@@ -93,7 +93,8 @@ def mjx_programs(env, steps: int) -> dict:
       return (d, acc + jnp.sum(sensors.sensordata(d))), None
     return jax.lax.scan(body, (data, 0.0), None, length=steps)[0]
 
-  return {"physics_tactile": jax.jit(jax.vmap(physics_tactile)), "physics": jax.jit(jax.vmap(physics))}
+  return {"physics_tactile": jax.jit(jax.vmap(physics_tactile)),
+          "physics": jax.jit(jax.vmap(physics))}
 
 
 def bench_mjx(env, programs: dict, start: mujoco.MjData, ctrl: np.ndarray, batch: int) -> dict:

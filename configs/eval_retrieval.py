@@ -13,8 +13,7 @@ exist). The papers' scale is
 
 from ml_collections import config_dict
 
-from models import byol
-from models import masked_trajectory_encoder
+from models import byol, masked_trajectory_encoder
 
 TAMESO_DATA = "data/retrieval_tameso"
 MIMICTOUCH_DATA = "data/retrieval_mimictouch"
@@ -27,7 +26,8 @@ def get_config() -> config_dict.ConfigDict:
   tiny_byol.update(stage_widths=(8, 16), blocks_per_stage=1, feature_dim=64,
                    projector_hidden=64, projection_dim=32)
   return config_dict.create(
-      workdir="runs/eval_retrieval",   # results.json, report.md, plots; one subdir per trained variant
+      workdir="runs/eval_retrieval",   # results.json, report.md, plots; one subdir per
+                                       # trained variant
       # Comma-separated variant names, or "all". TaMeSo-bot: naive, no_masking, full,
       # no_context, no_ft, no_arm, no_grip, window_5, window_10, window_20 (window_15 is
       # full). MimicTouch: pose_only, tactile, audio, tactile_audio.

@@ -156,7 +156,8 @@ def tactile_views(rng: jax.Array, images: jax.Array) -> tuple[jax.Array, jax.Arr
           jax.vmap(view)(jax.random.split(k2, b), images))
 
 
-def log_mixup_exp(rng: jax.Array, x: jax.Array, others: jax.Array, max_ratio: float = 0.4) -> jax.Array:
+def log_mixup_exp(rng: jax.Array, x: jax.Array, others: jax.Array,
+                  max_ratio: float = 0.4) -> jax.Array:
   """BYOL-A's mixup in the linear domain: log((1 - l) exp(x) + l exp(other)), l ~ U(0, 0.4);
   `others` [B, T, F] are the partners (another batch sample)."""
   lam = jax.random.uniform(rng, (x.shape[0], 1, 1), maxval=max_ratio)
@@ -194,7 +195,8 @@ def audio_views(rng: jax.Array, specs: jax.Array, stats: AudioStats) -> tuple[ja
   def view(k_mix, k_crop):
     v = log_mixup_exp(k_mix, x, partners)
     v = jax.vmap(random_resize_crop)(jax.random.split(k_crop, x.shape[0]), v)
-    v = (v - jnp.mean(v, axis=(1, 2), keepdims=True)) / (jnp.std(v, axis=(1, 2), keepdims=True) + 1e-6)
+    v = ((v - jnp.mean(v, axis=(1, 2), keepdims=True))
+         / (jnp.std(v, axis=(1, 2), keepdims=True) + 1e-6))
     return v[..., None]
 
   return view(k1, k2), view(k3, k4)

@@ -125,7 +125,8 @@ def from_config(cfg: config_dict.ConfigDict) -> MaskedTrajectoryEncoder:
       w_arm=cfg.w_arm, w_grip=cfg.w_grip)
 
 
-def random_mask(rng: jax.Array, batch: int, window: int, max_ratio: float) -> tuple[jax.Array, jax.Array]:
+def random_mask(rng: jax.Array, batch: int, window: int,
+                max_ratio: float) -> tuple[jax.Array, jax.Array]:
   """Mask [B, H, 10] hiding a share r ~ U(0, max_ratio) of each sample's tokens, and r [B]."""
   k_ratio, k_tokens = jax.random.split(rng)
   ratio = jax.random.uniform(k_ratio, (batch,), maxval=max_ratio)

@@ -34,7 +34,8 @@ def test_the_shim_is_still_needed():
   # train/brax_compat.py.
   import subprocess
   import sys
-  out = subprocess.run([sys.executable, "-c", "import jax; print(hasattr(jax, 'device_put_replicated'))"],
+  out = subprocess.run([sys.executable, "-c",
+                        "import jax; print(hasattr(jax, 'device_put_replicated'))"],
                        capture_output=True, text=True, check=True).stdout.strip()
   assert out == "False"
 

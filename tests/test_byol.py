@@ -51,7 +51,8 @@ def test_log_mixup_exp_formula():
   x, other = jnp.full((3, 4, 5), 1.0), jnp.full((3, 4, 5), 2.0)
   lam = np.asarray(jax.random.uniform(rng, (3, 1, 1), maxval=0.4))
   out = np.asarray(byol.log_mixup_exp(rng, x, other))
-  np.testing.assert_allclose(out, np.log((1 - lam) * np.e + lam * np.e ** 2) * np.ones((3, 4, 5)), rtol=1e-6)
+  np.testing.assert_allclose(out, np.log((1 - lam) * np.e + lam * np.e ** 2) * np.ones((3, 4, 5)),
+                             rtol=1e-6)
   assert lam.max() < 0.4
 
 
@@ -61,7 +62,8 @@ def test_views_shapes():
   chex.assert_shape([v1, v2], (4, 24, 32, 1))
   assert not np.allclose(v1, v2)
   specs = jax.random.normal(jax.random.PRNGKey(5), (4, 44, 64))
-  a1, a2 = byol.audio_views(jax.random.PRNGKey(6), specs, byol.AudioStats(jnp.array(0.0), jnp.array(1.0)))
+  a1, a2 = byol.audio_views(jax.random.PRNGKey(6), specs,
+                            byol.AudioStats(jnp.array(0.0), jnp.array(1.0)))
   chex.assert_shape([a1, a2], (4, 44, 64, 1))
   np.testing.assert_allclose(np.asarray(a1).mean(axis=(1, 2, 3)), 0.0, atol=1e-4)
 
@@ -102,8 +104,10 @@ def _image_dataset(path, episodes=3, t=10):
   rng = np.random.default_rng(0)
   for e in range(episodes):
     ep.write_episode(str(path / f"episode_{e:05d}.hdf5"), {
-        "observations/qpos": rng.normal(size=(t, 3)), "observations/ee_pose": rng.normal(size=(t, 7)),
-        "observations/gripper_pose": rng.normal(size=(t, 7)), "observations/ft": rng.normal(size=(t, 6)),
+        "observations/qpos": rng.normal(size=(t, 3)),
+        "observations/ee_pose": rng.normal(size=(t, 7)),
+        "observations/gripper_pose": rng.normal(size=(t, 7)),
+        "observations/ft": rng.normal(size=(t, 6)),
         "observations/tactile": {"left": rng.normal(size=(t, 12, 4))},
         "observations/tactile_image": {"left": rng.integers(0, 255, (t, 12, 16), dtype=np.uint8)},
         "action": rng.normal(size=(t, 6)), "phase": np.zeros(t, np.int32)},
@@ -113,6 +117,7 @@ def _image_dataset(path, episodes=3, t=10):
 
 def test_byol_job_resumes_exactly_and_names_missing_audio(tmp_path):
   import pytest
+
   from configs import byol_audio, byol_tactile
   from train import byol as job
   _image_dataset(tmp_path / "data")

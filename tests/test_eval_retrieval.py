@@ -32,11 +32,14 @@ def test_action_errors_and_summary_match_numpy():
   pos, rot = rev.action_errors(jnp.asarray(pred), jnp.asarray(truth), 0.002, 0.02)
   diff = pred - truth
   want_pos = np.array([np.sqrt(sum(d[i] ** 2 for i in range(3))) for d in diff]) * 2.0
-  want_rot = np.array([np.sqrt(sum(d[i] ** 2 for i in range(3, 6))) for d in diff]) * 0.02 * 180 / np.pi
+  want_rot = (np.array([np.sqrt(sum(d[i] ** 2 for i in range(3, 6))) for d in diff])
+              * 0.02 * 180 / np.pi)
   np.testing.assert_allclose(pos, want_pos, rtol=1e-5)
   np.testing.assert_allclose(rot, want_rot, rtol=1e-5)
   # units: one action unit along x is 2 mm; along rx, 0.02 rad
-  one = np.zeros((2, 6)); one[0, 0] = 1.0; one[1, 3] = 1.0
+  one = np.zeros((2, 6))
+  one[0, 0] = 1.0
+  one[1, 3] = 1.0
   pos, rot = rev.action_errors(jnp.asarray(one), jnp.zeros((2, 6)), 0.002, 0.02)
   np.testing.assert_allclose(pos, [2.0, 0.0], atol=1e-6)
   np.testing.assert_allclose(rot, [0.0, 1.1459156], rtol=1e-6)
@@ -50,7 +53,8 @@ def test_action_errors_and_summary_match_numpy():
 
 def test_nearest_action_is_brute_force_nearest():
   rng = np.random.default_rng(1)
-  keys, queries, actions = rng.normal(size=(40, 5)), rng.normal(size=(7, 5)), rng.normal(size=(40, 6))
+  keys, queries, actions = (rng.normal(size=(40, 5)), rng.normal(size=(7, 5)),
+                            rng.normal(size=(40, 6)))
   got = rev.nearest_action(jnp.asarray(queries), jnp.asarray(keys), jnp.asarray(actions))
   best = [int(np.argmin([np.sum((q - k) ** 2) for k in keys])) for q in queries]
   np.testing.assert_allclose(got, actions[best], rtol=1e-6)
@@ -97,9 +101,11 @@ def test_naive_features_leave_out_only_the_current_action():
 
 
 def test_offset_pose_composes_euler_xyz_like_scipy():
-  pose = np.concatenate([[0.1, 0.2, 0.3], Rotation.from_euler("XYZ", [0.3, -0.2, 0.1]).as_quat(scalar_first=True)])
+  pose = np.concatenate([[0.1, 0.2, 0.3],
+                         Rotation.from_euler("XYZ", [0.3, -0.2, 0.1]).as_quat(scalar_first=True)])
   offset = np.array([0.01, -0.02, 0.03, 0.05, 0.1, -0.07])
-  got = np.asarray(rev.offset_pose(jnp.asarray(pose, jnp.float32), jnp.asarray(offset, jnp.float32)))
+  got = np.asarray(rev.offset_pose(jnp.asarray(pose, jnp.float32),
+                                   jnp.asarray(offset, jnp.float32)))
   want = (Rotation.from_euler("XYZ", offset[3:]) * Rotation.from_quat(pose[3:], scalar_first=True))
   np.testing.assert_allclose(got[:3], pose[:3] + offset[:3], rtol=1e-6)
   np.testing.assert_allclose(got[3:], want.as_quat(scalar_first=True), atol=1e-6)
@@ -147,11 +153,14 @@ def _reference_rollout(db, seq, closed_loop, noisy, scales, scale, noise, key, k
       pose = np.concatenate([pose[:3] + d[:3], q.as_quat(scalar_first=True)])
     if noisy:
       pose = np.asarray(add_eval_noise({"ee_pose": jnp.asarray(pose, jnp.float32)},
-                                       jax.random.fold_in(key, t), noise, pose_keys=("ee_pose",))["ee_pose"])
+                                       jax.random.fold_in(key, t), noise,
+                                       pose_keys=("ee_pose",))["ee_pose"])
     tac = np.asarray(seq.noisy_tactile[t] if noisy else seq.tactile[t])
     aud = np.asarray(seq.noisy_audio[t] if noisy else seq.audio[t])
-    dist = np.array([scales[0] * np.linalg.norm(tac - db["tactile"][i]) + scales[1] * np.linalg.norm(aud - db["audio"][i])
-                     + scales[2] * np.linalg.norm(pose - db["pose"][i]) for i in range(len(db["action"]))])
+    dist = np.array([scales[0] * np.linalg.norm(tac - db["tactile"][i])
+                     + scales[1] * np.linalg.norm(aud - db["audio"][i])
+                     + scales[2] * np.linalg.norm(pose - db["pose"][i])
+                     for i in range(len(db["action"]))])
     near = np.argsort(dist)[:k]
     w = np.exp(-dist[near]) / np.sum(np.exp(-dist[near]))
     action = w @ db["action"][near]
@@ -168,7 +177,8 @@ def test_rollout_matches_a_python_loop(tiny_vinn):
     for b in range(2):
       seq = jax.tree.map(lambda x: x[b], seqs)
       want = _reference_rollout(db, seq, bool(modes.closed_loop[v]), bool(modes.noisy[v]),
-                                np.asarray(modes.scales[v]), scale, noise, jax.random.fold_in(key, b), 3)
+                                np.asarray(modes.scales[v]), scale, noise,
+                                jax.random.fold_in(key, b), 3)
       np.testing.assert_allclose(actions[v, b], want, atol=2e-5, err_msg=f"mode {v}, sequence {b}")
   # closing the loop changes the queries, hence the actions
   assert not np.allclose(actions[0], actions[1])
@@ -184,15 +194,20 @@ def test_desired_states_equal_knn_on_recorded_observations(tiny_vinn):
 
 def test_sequence_mse_normalises_translation_and_rotation_separately():
   rng = np.random.default_rng(4)
-  db_actions = np.concatenate([rng.normal(scale=3.0, size=(30, 3)), rng.normal(scale=0.1, size=(30, 3))], 1)
+  db_actions = np.concatenate([rng.normal(scale=3.0, size=(30, 3)),
+                               rng.normal(scale=0.1, size=(30, 3))], 1)
   norm = np.asarray(rev.action_normaliser(jnp.asarray(db_actions)))
-  np.testing.assert_allclose(norm[:3], np.sqrt(np.mean(np.sum(db_actions[:, :3] ** 2, 1))), rtol=1e-5)
-  np.testing.assert_allclose(norm[3:], np.sqrt(np.mean(np.sum(db_actions[:, 3:] ** 2, 1))), rtol=1e-5)
+  np.testing.assert_allclose(norm[:3], np.sqrt(np.mean(np.sum(db_actions[:, :3] ** 2, 1))),
+                             rtol=1e-5)
+  np.testing.assert_allclose(norm[3:], np.sqrt(np.mean(np.sum(db_actions[:, 3:] ** 2, 1))),
+                             rtol=1e-5)
   np.testing.assert_array_equal(rev.action_normaliser(jnp.zeros((4, 6)).at[:, 0].set(1.0))[3:], 1.0)
   pred, truth = rng.normal(size=(2, 4, 6)), rng.normal(size=(2, 4, 6))
   valid = np.array([[1, 1, 1, 1], [1, 1, 0, 0]], bool)
-  got = rev.sequence_mse(jnp.asarray(pred), jnp.asarray(truth), jnp.asarray(valid), jnp.asarray(norm))
-  want = [np.mean([np.sum(((pred[b, t] - truth[b, t]) / norm) ** 2) for t in range(4) if valid[b, t]])
+  got = rev.sequence_mse(jnp.asarray(pred), jnp.asarray(truth), jnp.asarray(valid),
+                         jnp.asarray(norm))
+  want = [np.mean([np.sum(((pred[b, t] - truth[b, t]) / norm) ** 2)
+                   for t in range(4) if valid[b, t]])
           for b in range(2)]
   np.testing.assert_allclose(got, want, rtol=1e-5)
 
@@ -225,17 +240,20 @@ def test_unknown_variant_names_the_field():
 
 def _write(path, e, t, rng, taxels, images=False, audio=False):
   phase = np.linspace(0, 3, t)
-  action = np.stack([np.sin(phase + e), np.cos(phase), 0.5 * np.sin(2 * phase), 0.2 * np.cos(phase + e),
-                     0.1 * np.sin(phase), np.zeros(t)], 1).clip(-1, 1)
+  action = np.stack([np.sin(phase + e), np.cos(phase), 0.5 * np.sin(2 * phase),
+                     0.2 * np.cos(phase + e), 0.1 * np.sin(phase), np.zeros(t)], 1).clip(-1, 1)
   force = np.cos(phase + e)[:, None, None] + 0.05 * rng.normal(size=(t, taxels, 3))
+  tactile = np.concatenate([np.zeros((t, taxels, 1)), force], -1)
   episode = {"observations/qpos": rng.normal(size=(t, 3)),
              "observations/ee_pose": np.concatenate([0.01 * np.cumsum(action[:, :3], 0),
                                                      np.tile([1.0, 0, 0, 0], (t, 1))], 1),
-             "observations/gripper_pose": rng.normal(size=(t, 7)), "observations/ft": rng.normal(size=(t, 6)),
-             "observations/tactile": {"left": np.concatenate([np.zeros((t, taxels, 1)), force], -1)},
+             "observations/gripper_pose": rng.normal(size=(t, 7)),
+             "observations/ft": rng.normal(size=(t, 6)),
+             "observations/tactile": {"left": tactile},
              "action": action, "phase": np.zeros(t, np.int32)}
   if images:
-    episode["observations/tactile_image"] = {"left": rng.integers(0, 255, (t, 8, 12), dtype=np.uint8)}
+    episode["observations/tactile_image"] = {
+        "left": rng.integers(0, 255, (t, 8, 12), dtype=np.uint8)}
   if audio:
     episode["observations/audio"] = rng.normal(size=(t, 8, 16)) - 5.0
   ep.write_episode(str(path / f"episode_{e:05d}.hdf5"), episode,
@@ -302,13 +320,17 @@ def test_end_to_end_writes_report_results_and_plots(datasets, tmp_path):
 
 def test_bad_input_errors_name_the_field(datasets, tmp_path):
   tameso, mimic = datasets
-  with pytest.raises(FileNotFoundError, match="config.tameso.data_dir: no dataset at .*python -m mjx_tactile.demos"):
+  with pytest.raises(FileNotFoundError,
+                     match="config.tameso.data_dir: no dataset at .*python -m mjx_tactile.demos"):
     job.evaluate(_config((str(tmp_path / "none"), mimic), tmp_path / "a", "naive"))
-  with pytest.raises(ValueError, match="variant window_20: window H = 20 is longer than the shortest episode"):
+  with pytest.raises(ValueError, match="variant window_20: window H = 20 is longer than "
+                                       "the shortest episode"):
     job.evaluate(_config(datasets, tmp_path / "b", "window_20"))
   with pytest.raises(ValueError, match="12 taxels.*--set scene.tactile_layout=papillarray"):
     job.evaluate(_config((mimic, mimic), tmp_path / "c", "naive"))
-  with pytest.raises(ep.EpisodeError, match=r"missing key /observations/audio, which variant\(s\) \['audio'\] need; record audio with --set audio=true"):
+  with pytest.raises(ep.EpisodeError,
+                     match=r"missing key /observations/audio, which variant\(s\) \['audio'\] need; "
+                           r"record audio with --set audio=true"):
     job.evaluate(_config((tameso, tameso), tmp_path / "d", "audio"))
   cfg = _config(datasets, tmp_path / "e", "pose_only")
   cfg.mimictouch.test_sequences = 5

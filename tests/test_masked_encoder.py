@@ -32,8 +32,10 @@ def test_spatial_embedding_hand_computed():
   emb = mte.spatial_embedding(8)
   assert emb.shape == (10, 8)
   # taxel 5 is row 1, col 2; dims 0-3 embed the row, 4-7 the column
-  np.testing.assert_allclose(emb[5, :4], [np.sin(1), np.cos(1), np.sin(0.01), np.cos(0.01)], rtol=1e-6)
-  np.testing.assert_allclose(emb[5, 4:], [np.sin(2), np.cos(2), np.sin(0.02), np.cos(0.02)], rtol=1e-6)
+  np.testing.assert_allclose(emb[5, :4], [np.sin(1), np.cos(1), np.sin(0.01), np.cos(0.01)],
+                             rtol=1e-6)
+  np.testing.assert_allclose(emb[5, 4:], [np.sin(2), np.cos(2), np.sin(0.02), np.cos(0.02)],
+                             rtol=1e-6)
   np.testing.assert_array_equal(emb[9], emb[4])   # the action token sits at the centre
 
 
@@ -65,7 +67,8 @@ def test_current_action_is_masked_at_query_time(model_and_params):
   np.testing.assert_allclose(mte.represent(model, params, window),
                              mte.represent(model, params, changed), atol=1e-6)
   older = window.replace(action=window.action.at[:, 0].add(5.0))
-  assert np.abs(np.asarray(mte.represent(model, params, older) - mte.represent(model, params, window))).max() > 1e-3
+  assert np.abs(np.asarray(mte.represent(model, params, older)
+                           - mte.represent(model, params, window))).max() > 1e-3
 
 
 def test_loss_counts_only_masked_tokens():

@@ -52,5 +52,6 @@ def test_ot_step_reward_ignores_invalid_steps_and_is_zero_on_a_perfect_match():
   # mass 1/2 on each valid agent step; the expert's two 2.0 steps absorb the newest one
   # (cost 0), its 0.0 step goes to the older agent step: the newest row costs ~0
   assert abs(r) < 1e-3
-  far = float(ot.ot_step_reward(agent.at[-1].set(10.0), valid, expert, epsilon=0.01, iterations=500))
+  far = float(ot.ot_step_reward(agent.at[-1].set(10.0), valid, expert, epsilon=0.01,
+                                iterations=500))
   assert far < -5.0

@@ -29,7 +29,8 @@ def test_iqr_rule_and_median_replacement_hand_computed():
   out = processing.replace_outliers(x)
   assert out[3, 0] == 4.0   # median(3, 100, 4)
   np.testing.assert_array_equal(np.delete(out, 3), np.delete(x, 3))
-  np.testing.assert_array_equal(processing.median_filter3(np.array([5.0, 1.0, 9.0])), [5.0, 5.0, 9.0])
+  np.testing.assert_array_equal(processing.median_filter3(np.array([5.0, 1.0, 9.0])),
+                                [5.0, 5.0, 9.0])
 
 
 def test_first_order_butterworth_hand_computed_coefficients():

@@ -19,7 +19,8 @@ def _cfg(**kw):
   return cfg
 
 
-@pytest.mark.parametrize("shape,size", list(itertools.product(scene.PEG_SHAPES, scene.PEG_SIZES_MM)))
+@pytest.mark.parametrize("shape,size",
+                         list(itertools.product(scene.PEG_SHAPES, scene.PEG_SIZES_MM)))
 def test_every_peg_builds_and_its_mesh_fits_mjx(shape, size):
   m = scene.load(_cfg(peg_shape=shape, peg_size=size / 1000))
   shaft = m.geom("peg_shaft")

@@ -150,9 +150,10 @@ def test_penalty_forces_hand_computed():
 
 
 def test_depth_image_grid_and_scaling():
-  m = mujoco.MjModel.from_xml_string("""
+  plate_geom = '<geom name="g" type="mesh" mesh="plate" contype="0" conaffinity="0"/>'
+  m = mujoco.MjModel.from_xml_string(f"""
   <mujoco><asset><mesh name="plate" builtin="plate" params="4 3" scale="0.004 0.003 0.001"/></asset>
-   <worldbody><body><geom size="0.005"/><geom name="g" type="mesh" mesh="plate" contype="0" conaffinity="0"/></body>
+   <worldbody><body><geom size="0.005"/>{plate_geom}</body>
    <body pos="1 0 0"><freejoint/><geom type="sphere" size="0.01"/></body></worldbody>
    <sensor><tactile geom="g" mesh="plate"/></sensor></mujoco>""")
   sensors = tactile.TactileSensors(m)
@@ -185,7 +186,8 @@ def test_marker_displacement_is_harmonic_outside_the_contact():
 
 
 def test_bad_models_are_refused():
-  no_sensor = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")
+  no_sensor = mujoco.MjModel.from_xml_string(
+      "<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")
   with pytest.raises(ValueError, match="no <tactile>"):
     tactile.TactileSensors(no_sensor)
   m = _pad_scene(with_floor=False)

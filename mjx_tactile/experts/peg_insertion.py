@@ -138,7 +138,8 @@ def act(obs, expert: ExpertState, cfg: config_dict.ConfigDict, home: jax.Array,
   d_angle = spiral_step / jnp.maximum(radius, spiral_step)
   next_angle = jnp.where(radius > cfg.spiral_max_radius, 0.0, angle + d_angle)
   next_radius = cfg.spiral_pitch * next_angle / (2 * jnp.pi)
-  spiral_xy = expert.hole_estimate + next_radius * jnp.stack([jnp.cos(next_angle), jnp.sin(next_angle)])
+  spiral_xy = (expert.hole_estimate
+               + next_radius * jnp.stack([jnp.cos(next_angle), jnp.sin(next_angle)]))
   align_target = jnp.concatenate([spiral_xy, expert.contact_z[None] - cfg.press_depth])
   dropped = ee[2] < expert.contact_z - cfg.drop_depth - 1e-4
 
@@ -211,7 +212,8 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int):
     init_carry = (state, expert, jnp.zeros((), bool), jnp.zeros((), bool), jnp.zeros((), jnp.int32))
     (_, _, _, success, _), (obs, action, phase, valid) = jax.lax.scan(
         body, init_carry, None, length=steps)
-    return obs, action, phase, valid, success, jnp.sum(valid).astype(jnp.int32), state.info["hole_pos"]
+    return (obs, action, phase, valid, success, jnp.sum(valid).astype(jnp.int32),
+            state.info["hole_pos"])
 
   def run(keys):
     out = jax.vmap(one)(keys)

@@ -209,14 +209,17 @@ def build_xml(cfg: config_dict.ConfigDict) -> str:
 
   if cfg.peg_shape == "cube":
     shaft_asset = ""
-    shaft = (f'<geom name="peg_shaft" type="box" size="{_fmt([peg[0, 0], peg[0, 0], cfg.peg_length / 2])}" '
+    shaft = ('<geom name="peg_shaft" type="box" '
+             f'size="{_fmt([peg[0, 0], peg[0, 0], cfg.peg_length / 2])}" '
              f'pos="0 0 {-hz - cfg.peg_length / 2:.6g}" class="shaft"/>')
   else:
-    shaft_asset = (f'<mesh name="peg_shaft" vertex="{_prism_vertices(peg, -hz, -hz - cfg.peg_length)}"/>')
+    shaft_asset = ('<mesh name="peg_shaft" '
+                   f'vertex="{_prism_vertices(peg, -hz, -hz - cfg.peg_length)}"/>')
     shaft = '<geom name="peg_shaft" type="mesh" mesh="peg_shaft" class="shaft"/>'
 
   half_w, half_h = layout.half_extent
-  plate = f'builtin="plate" params="{layout.cols} {layout.rows}" scale="{_fmt([half_w, half_h, cfg.pad_half_thickness])}"'
+  plate = (f'builtin="plate" params="{layout.cols} {layout.rows}" '
+           f'scale="{_fmt([half_w, half_h, cfg.pad_half_thickness])}"')
   pad_box = _fmt([cfg.pad_half_width, cfg.pad_half_height, cfg.pad_half_thickness])
 
   if cfg.soft_wrist:
@@ -235,6 +238,25 @@ def build_xml(cfg: config_dict.ConfigDict) -> str:
                               [0.01, 0.01, 0.01, 1e-4, 1e-4, 1e-4])
   hand_z = home_height(cfg) + GRIPPER_BELOW_HAND
 
+  hole_default = (f'<geom conaffinity="{_HOLE_BIT}" solref="0.005 1" solimp="0.95 0.99 0.001" '
+                  'rgba="0.55 0.55 0.6 1"/>')
+  shaft_default = (f'<geom contype="{_HOLE_BIT}" solref="0.005 1" solimp="0.95 0.99 0.001" '
+                   'density="7800" rgba="0.8 0.7 0.3 1"/>')
+  pad_default = (f'<geom contype="{_PAD_BIT}" friction="{cfg.pad_friction:.6g} 0.005 0.0001" '
+                 'solref="0.005 1" rgba="0.2 0.2 0.25 1"/>')
+  palm = (f'<geom name="palm" type="box" size="0.02 {pad_y + cfg.pad_half_thickness:.6g} 0.005" '
+          f'pos="0 0 {cfg.pad_half_height + 0.01:.6g}" mass="0.2" rgba="0.3 0.3 0.35 1"/>')
+  pad_left = (f'<geom name="pad_left" class="pad" type="box" size="{pad_box}" '
+              f'pos="0 {pad_y:.6g} 0" quat="0.70710678 -0.70710678 0 0" mass="0.01"/>')
+  taxels_left = ('<geom name="taxels_left" class="taxels" mesh="plate_left" '
+                 f'pos="0 {pad_y:.6g} 0" quat="0.70710678 -0.70710678 0 0"/>')
+  pad_right = (f'<geom name="pad_right" class="pad" type="box" size="{pad_box}" '
+               f'pos="0 {-pad_y:.6g} 0" quat="0.70710678 0.70710678 0 0" mass="0.01"/>')
+  taxels_right = ('<geom name="taxels_right" class="taxels" mesh="plate_right" '
+                  f'pos="0 {-pad_y:.6g} 0" quat="0.70710678 0.70710678 0 0"/>')
+  peg_handle = (f'<geom name="peg_handle" type="box" size="{_fmt(handle)}" '
+                f'conaffinity="{_PAD_BIT}" density="2700" rgba="0.7 0.7 0.75 1"/>')
+
   return f"""<mujoco model="peg_insertion_{cfg.peg_shape}_{cfg.peg_size * 1e3:g}mm">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{cfg.timestep:.6g}" integrator="Euler" cone="pyramidal" solver="Newton"
@@ -243,9 +265,9 @@ def build_xml(cfg: config_dict.ConfigDict) -> str:
   </option>
   <default>
     <geom contype="0" conaffinity="0" friction="0.6 0.005 0.0001"/>
-    <default class="hole"><geom conaffinity="{_HOLE_BIT}" solref="0.005 1" solimp="0.95 0.99 0.001" rgba="0.55 0.55 0.6 1"/></default>
-    <default class="shaft"><geom contype="{_HOLE_BIT}" solref="0.005 1" solimp="0.95 0.99 0.001" density="7800" rgba="0.8 0.7 0.3 1"/></default>
-    <default class="pad"><geom contype="{_PAD_BIT}" friction="{cfg.pad_friction:.6g} 0.005 0.0001" solref="0.005 1" rgba="0.2 0.2 0.25 1"/></default>
+    <default class="hole">{hole_default}</default>
+    <default class="shaft">{shaft_default}</default>
+    <default class="pad">{pad_default}</default>
     <default class="taxels"><geom type="mesh" mass="0" group="3" rgba="0.9 0.2 0.2 0.6"/></default>
   </default>
   <asset>
@@ -265,14 +287,14 @@ def build_xml(cfg: config_dict.ConfigDict) -> str:
       <body name="gripper" pos="0 0 {-GRIPPER_BELOW_HAND:.6g}" gravcomp="1">
         {wrist}
         <site name="ft_site" pos="0 0 {GRIPPER_BELOW_HAND:.6g}" size="0.003"/>
-        <geom name="palm" type="box" size="0.02 {pad_y + cfg.pad_half_thickness:.6g} 0.005" pos="0 0 {cfg.pad_half_height + 0.01:.6g}" mass="0.2" rgba="0.3 0.3 0.35 1"/>
-        <geom name="pad_left" class="pad" type="box" size="{pad_box}" pos="0 {pad_y:.6g} 0" quat="0.70710678 -0.70710678 0 0" mass="0.01"/>
-        <geom name="taxels_left" class="taxels" mesh="plate_left" pos="0 {pad_y:.6g} 0" quat="0.70710678 -0.70710678 0 0"/>
-        <geom name="pad_right" class="pad" type="box" size="{pad_box}" pos="0 {-pad_y:.6g} 0" quat="0.70710678 0.70710678 0 0" mass="0.01"/>
-        <geom name="taxels_right" class="taxels" mesh="plate_right" pos="0 {-pad_y:.6g} 0" quat="0.70710678 0.70710678 0 0"/>
+        {palm}
+        {pad_left}
+        {taxels_left}
+        {pad_right}
+        {taxels_right}
         <body name="peg" gravcomp="1">
           {grasp_joints}
-          <geom name="peg_handle" type="box" size="{_fmt(handle)}" conaffinity="{_PAD_BIT}" density="2700" rgba="0.7 0.7 0.75 1"/>
+          {peg_handle}
           {shaft}
           <site name="peg_tip" pos="0 0 {-peg_tip_offset(cfg):.6g}" size="0.002"/>
         </body>
