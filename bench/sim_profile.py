@@ -22,8 +22,8 @@ import numpy as np
 from mujoco import mjx
 
 import mjx_tactile
-from mjx_tactile import mjx_internals
 from bench.sim import _device, _timed, start_states
+from mjx_tactile import mjx_internals
 
 STAGES = (
     ("kinematics, inertia, factor M",

@@ -3,7 +3,6 @@
 from typing import Any, Callable
 
 import jax
-import jax.numpy as jnp
 from brax.envs.base import Env, State
 from flax import struct
 

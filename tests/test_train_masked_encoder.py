@@ -96,6 +96,7 @@ def test_missing_dataset_says_how_to_make_one(tmp_path):
 
 def test_nan_loss_stops_the_run_and_keeps_the_last_checkpoint(tmp_path):
   from ml_collections import config_dict
+
   from train.run_directory import RunDirectory
   cfg = config_dict.create(model=config_dict.create(a=1))
   run = RunDirectory(str(tmp_path), cfg, fixed=("model",), keep=2, columns=("train_loss",))

@@ -22,14 +22,12 @@ from configs import masked_encoder as masked_config_file
 from mjx_tactile.datasets import episodes as episode_files
 from mjx_tactile.datasets import windows as window_files
 from mjx_tactile.eval_noise import EvalNoise, add_eval_noise
-from models import byol
+from models import byol, retrieval, retrieval_eval, trajectory_windows
 from models import masked_trajectory_encoder as mte
-from models import retrieval
-from models import retrieval_eval
-from models import trajectory_windows
 from train import byol as byol_job
 from train import masked_encoder as masked_job
 from train.stage_timer import stage
+
 
 class TamesoVariant(NamedTuple):
   kind: str            # "naive", "autoencoder" or "masked"
