@@ -154,6 +154,9 @@ def test_files_and_columns_lerobot_reads(png_export):
   assert [(r["dataset_from_index"], r["dataset_to_index"]) for r in rows] == [(0, 7), (7, 19)]
   assert [r["length"] for r in rows] == list(LENGTHS) and rows[1]["tasks"] == [lerobot.TASK]
   assert all(r["meta/episodes/chunk_index"] == r["meta/episodes/file_index"] == 0 for r in rows)
+  assert episodes.schema.field(lerobot.ATTRS_COLUMN).type == pa.string()
+  assert [json.loads(r[lerobot.ATTRS_COLUMN]) for r in rows] == [
+      dict(ATTRS, success=bool(i)) for i in range(len(LENGTHS))]
 
   stats = _stats_json(out)
   assert set(stats) == set(features)
@@ -378,7 +381,8 @@ def _assert_round_trip(imported: str, episodes: list[dict], images_exact: bool =
     assert not any(k.startswith(lerobot.EXTRA) for k in arrays)
     assert attrs["fps"] == 20.0 and attrs["episode_index"] == i and attrs["task"] == lerobot.TASK
     assert attrs["success"] is bool(i) and attrs["success_known"] and attrs["placeholders"] == []
-    assert attrs["embodiment"] == lerobot.IMPORT_EMBODIMENT and attrs["scene"] == lerobot.ROBOT_TYPE
+    # the episode file's own attributes, restored from meta/episodes' ATTRS_COLUMN
+    assert {k: attrs[k] for k in ATTRS} == dict(ATTRS, success=bool(i))
 
 
 def _validates(directory: str, capsys) -> None:
@@ -586,3 +590,99 @@ def test_command_line_export_and_import(tmp_path, capsys):
   assert json.loads(capsys.readouterr().out.split("\n", 1)[1])["episodes"] == 2
   assert lerobot.main(["import", str(tmp_path / "out"), str(tmp_path / "back")]) == 1
   assert "--overwrite" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- the retrieval memory
+
+def _recorded_dataset(directory, lengths=(150, 171, 96)) -> list[dict]:
+  """Episodes as mjx_tactile.demos writes them with the demonstrator: float32 streams at
+  60 Hz (a smooth descent onto the hole with tracking jitter), two pads of 9 taxels, a
+  tactile image per pad, audio [T, 3, 64], and demos' attributes (hole_pos, tactile_fps,
+  episode_index, a config object); the middle episode failed."""
+  from mjx_tactile import demos
+  rng = np.random.default_rng(7)
+  attrs_list = []
+  for i, t in enumerate(lengths):
+    hole = [0.5 + 0.01 * i, -0.02 * i, 0.1]
+    s = np.linspace(0, 1, t)[:, None]
+    position = np.asarray(hole) + (1 - s) * [0.02, -0.01, 0.08] + 0.0015 * rng.normal(size=(t, 3))
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (t, 1)) + 0.01 * rng.normal(size=(t, 4))
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    pose = np.concatenate([position, quat], -1).astype(np.float32)
+    pads = {p: np.abs(rng.normal(size=(t, 9, 4))).astype(np.float32) * [1e-4, 2.0, 0.3, 0.3]
+            for p in ("left", "right")}
+    episode = {
+        "observations/qpos": rng.normal(size=(t, 9)).astype(np.float32),
+        "observations/ee_pose": pose,
+        "observations/gripper_pose": (pose + [0, 0, 0.01, 0, 0, 0, 0]).astype(np.float32),
+        "observations/ft": rng.normal(size=(t, 6)).astype(np.float32),
+        "observations/tactile": {p: v.astype(np.float32) for p, v in pads.items()},
+        "observations/tactile_image": {p: rng.integers(0, 256, (t, 3, 3), dtype=np.uint8)
+                                       for p in ("left", "right")},
+        "observations/audio": rng.normal(-5, 1, size=(t, 3, 64)).astype(np.float32),
+        "action": rng.uniform(-1, 1, (t, 6)).astype(np.float32),
+        "phase": np.minimum(np.arange(t) * 4 // t, 3).astype(np.int32),
+    }
+    attrs = {"scene": "PegInsertion",
+             "config": {"env": "PegInsertion", "overrides": {"ctrl_dt": 1 / 60}, "seed": 11},
+             "embodiment": "demonstrator", "seed": 11, "episode_index": 10 + i,
+             "success": i != 1, "fps": 60.0, "tactile_fps": 30.0,
+             "hole_pos": np.asarray(hole, np.float32).tolist()}
+    ep.write_episode(os.path.join(directory, f"episode_{10 + i:05d}.hdf5"), episode, attrs)
+    attrs_list.append(attrs)
+  manifest.write_manifest(str(directory), None, None, demos.RECORDED_ATTRS)
+  return attrs_list
+
+
+def _assert_same_demos(got, want) -> None:
+  for field in ("hand_rel", "hand_quat", "gripper_rel", "tactile", "ft", "audio", "action",
+                "hole_pos", "length", "success"):
+    a, b = getattr(got, field), getattr(want, field)
+    assert b is not None, field
+    assert a.dtype == b.dtype and a.shape == b.shape, (field, a.dtype, b.dtype)
+    np.testing.assert_array_equal(a, b, err_msg=field)
+
+
+def test_the_retrieval_memory_reads_the_import_as_the_original(tmp_path, capsys):
+  from mjx_tactile.datasets import retarget
+  original = _recorded_dataset(tmp_path / "src")
+  lerobot.export(str(tmp_path / "src"), str(tmp_path / "out"), video=False)
+  info = json.loads((tmp_path / "out/meta/info.json").read_text())
+  assert info["features"]["observation.audio"]["shape"] == [3 * 64]
+  summary = lerobot.import_dataset(str(tmp_path / "out"), str(tmp_path / "back"))
+  assert summary["attributes_restored"] == 3
+  assert summary["mapped"]["observation.audio"] == "/observations/audio"
+  for path, attrs in zip(manifest.check_dataset(str(tmp_path / "back")), original):
+    arrays, back = ep.read_episode(path)
+    assert {k: back[k] for k in attrs} == attrs
+    assert type(back["seed"]) is int and type(back["fps"]) is float
+    assert arrays["observations/audio"].shape[1:] == (3, 64)
+  with open(tmp_path / "back" / manifest.MANIFEST) as f:
+    required = json.load(f)["required_attrs"]
+  assert {"hole_pos", "tactile_fps", "episode_index"} <= set(required)
+  for successful_only in (True, False):
+    got = retarget.load_robot_rate(str(tmp_path / "back"), 0.05, 0.01,
+                                   successful_only=successful_only)
+    want = retarget.load_robot_rate(str(tmp_path / "src"), 0.05, 0.01,
+                                    successful_only=successful_only)
+    assert len(want.length) == (2 if successful_only else 3)
+    _assert_same_demos(got, want)
+  _validates(str(tmp_path / "back"), capsys)
+
+
+def test_without_the_attrs_column_the_import_falls_back_to_defaults(tmp_path):
+  """lerobot's delete_episodes rewrites meta/episodes with its own columns only."""
+  _recorded_dataset(tmp_path / "src", lengths=(40, 50))
+  lerobot.export(str(tmp_path / "src"), str(tmp_path / "out"), video=False)
+  path = tmp_path / "out" / lerobot.EPISODES_PATH
+  pq.write_table(pq.read_table(path).drop_columns([lerobot.ATTRS_COLUMN]), path)
+  summary = lerobot.import_dataset(str(tmp_path / "out"), str(tmp_path / "back"))
+  assert summary["attributes_restored"] == 0
+  _, attrs = ep.read_episode(manifest.check_dataset(str(tmp_path / "back"))[0])
+  assert attrs["embodiment"] == lerobot.IMPORT_EMBODIMENT and "hole_pos" not in attrs
+  rows = pq.read_table(path).to_pylist()
+  rows[0][lerobot.ATTRS_COLUMN] = json.dumps({"scene": "PegInsertion"})
+  pq.write_table(pa.Table.from_pylist(rows), path)
+  with pytest.raises(lerobot.LeRobotFormatError, match=r"episode 0: column "
+                     r"'mjx_tactile/attrs': missing \['config'"):
+    lerobot.import_dataset(str(tmp_path / "out"), str(tmp_path / "back2"))

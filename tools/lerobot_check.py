@@ -11,10 +11,14 @@ Run with the Python of a venv that has lerobot (0.4.4) and no mjx_tactile, on tw
 It opens each export offline, indexes it, reads ds[0]["task"], runs a DataLoader epoch
 with delta_timestamps (ACT's action chunk), aggregates the two exports, deletes an
 episode, and trains ACT for 2 steps on CPU with `lerobot-train`; one line per check, and
-exit status 1 when any failed.
+exit status 1 when any failed. It also says whether meta/episodes' mjx_tactile/attrs column
+(the episode files' attributes, which import_dataset restores) is in every row after
+aggregate_datasets (a failure if not) and after delete_episodes (reported: lerobot 0.4.4's
+delete_episodes rebuilds the rows from its own columns).
 """
 
 import argparse
+import json
 import os
 import shutil
 import subprocess
@@ -58,6 +62,16 @@ def main() -> int:
   print(f"lerobot {lerobot.__version__}, torch {torch.__version__}, "
         f"python {sys.version.split()[0]}")
   results = []
+  attrs_column = "mjx_tactile/attrs"   # mjx_tactile.datasets.lerobot.ATTRS_COLUMN
+
+  def attrs_cells(meta) -> str:
+    """How many of the dataset's meta/episodes rows have a JSON object in attrs_column."""
+    if attrs_column not in meta.episodes.column_names:
+      return f"no {attrs_column} column"
+    cells = meta.episodes[attrs_column]
+    parsed = [json.loads(c) for c in cells if isinstance(c, str)]
+    ok = sum(isinstance(c, dict) for c in parsed)
+    return f"{attrs_column} in {ok} of {len(cells)} rows"
 
   def open_and_index():
     meta = LeRobotDatasetMetadata("local/a", root=a)
@@ -88,7 +102,12 @@ def main() -> int:
     assert len(ds) == sum(n), (len(ds), n)
     item = ds[len(ds) - 1]
     assert item["task"] == ds.meta.tasks.index[0]
-    return f"{ds.meta.total_episodes} episodes, {len(ds)} frames, stats keys {len(ds.meta.stats)}"
+    sources = [LeRobotDatasetMetadata(r, root=p) for r, p in (("a", a), ("b", b))]
+    if all(attrs_column in m.episodes.column_names for m in sources):   # ours: carried along
+      want = [c for m in sources for c in m.episodes[attrs_column]]
+      assert ds.meta.episodes[attrs_column] == want, attrs_cells(ds.meta)
+    return (f"{ds.meta.total_episodes} episodes, {len(ds)} frames, stats keys "
+            f"{len(ds.meta.stats)}, {attrs_cells(ds.meta)}")
 
   def delete_one():
     ds = LeRobotDataset("local/a", root=a, video_backend=args.video_backend)
@@ -104,7 +123,8 @@ def main() -> int:
     assert edited.meta.stats["observation.state"]["q99"].shape == (7,)
     assert item["episode_index"].item() == edited.meta.total_episodes - 1
     assert item["task"] == ds.meta.tasks.index[0]
-    return f"{edited.meta.total_episodes} episodes, {len(edited)} frames left"
+    return (f"{edited.meta.total_episodes} episodes, {len(edited)} frames left, "
+            f"{attrs_cells(edited.meta)}")
 
   def train_act():
     command = ["lerobot-train", "--policy.type=act", "--policy.device=cpu",

@@ -27,11 +27,17 @@ Stats follow lerobot.datasets.compute_stats: per episode (images: per channel ov
 frames LeRobot samples, scaled to [0, 1]), quantiles from a 5000-bin histogram, and the
 dataset's stats are the episodes' aggregated by count (quantiles as count-weighted means).
 
+Episode attributes (every one the episode file has: scene, config, embodiment, seed, success,
+fps and, from mjx_tactile.demos, episode_index, hole_pos, tactile_fps) go to meta/episodes'
+JSON string column ATTRS_COLUMN; /observations/audio, when recorded, to observation.audio.
+
 Import (`import_dataset`): our own export (robot_type ROBOT_TYPE) maps back to the keys it
-came from by the tables the export uses (VECTORS, TACTILE_SOURCE, IMAGE_SOURCES, and
-info.json's ENVIRONMENT_STATE_SOURCE); a dataset recorded elsewhere maps to the closest
-layout (FOREIGN, FOREIGN_IMAGES), keeps other numeric features under EXTRA and fills the
-keys the layout requires with listed placeholders. `import_dataset`'s docstring has the rest.
+came from by the tables the export uses (VECTORS, TACTILE_SOURCE, AUDIO_SOURCE,
+IMAGE_SOURCES, and info.json's ENVIRONMENT_STATE_SOURCE) and gets its episode attributes back
+from ATTRS_COLUMN, so that retarget.load_robot_rate reads it as it reads the original; a
+dataset recorded elsewhere maps to the closest layout (FOREIGN, FOREIGN_IMAGES), keeps other
+numeric features under EXTRA and fills the keys the layout requires with listed placeholders.
+`import_dataset`'s docstring has the rest.
 """
 
 import argparse
@@ -64,10 +70,18 @@ VECTORS = {
     "action": ("action", None),
 }
 TACTILE_SOURCE = ("observations/tactile/", "observation.tactile.")   # pads, [N, 4] -> [N * 4]
+AUDIO_SOURCE = ("observations/audio", "observation.audio")   # when recorded: [F, 64] -> [F * 64]
+AUDIO_MELS = 64   # mel bins of /observations/audio (episodes.py, audio.py)
 IMAGE_SOURCES = {"observations/images/": "observation.images.",
                  "observations/tactile_image/": "observation.images.tactile_"}
 # info.json key naming the episode key exported as observation.environment_state
 ENVIRONMENT_STATE_SOURCE = "environment_state_source"
+# meta/episodes column: the episode file's attributes (scene, config, embodiment, seed, success,
+# fps, episode_index, hole_pos, tactile_fps, ...) as one JSON object, which import_dataset
+# restores. A string column: aggregate_datasets carries every episodes column along (pandas
+# read, index columns updated, concatenated); delete_episodes and other dataset_tools edits
+# rebuild the rows from LeRobot's own columns and drop it (and `success`, `source_file`).
+ATTRS_COLUMN = "mjx_tactile/attrs"
 IMAGE_NAMES = ["height", "width", "channels"]
 
 # lerobot/datasets/compute_stats.py and utils.py (0.4.4)
@@ -171,6 +185,8 @@ def _vector_names(arrays: dict, environment_state: str | None) -> dict[str, tupl
   for key in sorted(arrays):
     if key.startswith(TACTILE_SOURCE[0]) and key != environment_state:
       features[TACTILE_SOURCE[1] + key[len(TACTILE_SOURCE[0]):]] = (key, None)
+  if AUDIO_SOURCE[0] in arrays and AUDIO_SOURCE[0] != environment_state:
+    features[AUDIO_SOURCE[1]] = (AUDIO_SOURCE[0], None)
   if environment_state is not None:
     features[ENVIRONMENT_STATE] = (environment_state, None)
   return features
@@ -306,6 +322,20 @@ def _column(values: np.ndarray) -> pa.Array:
 
 # ---------------------------------------------------------------- export
 
+def _attrs_json(attrs: dict, path: str) -> str:
+  """The episode's attributes as read_episode returns them (config and hole_pos decoded) as
+  one JSON object, in their order, so that write_episode writes them back as they were."""
+  def plain(value):
+    if isinstance(value, np.ndarray):
+      return value.tolist()
+    if isinstance(value, np.generic):
+      return value.item()
+    if isinstance(value, bytes):
+      return value.decode()
+    raise TypeError(f"{path}: attribute value {value!r} ({type(value).__name__}) is not JSON")
+  return json.dumps(attrs, default=plain, allow_nan=False)
+
+
 def export(dataset_dir: str, out: str, video: bool | None = None,
            environment_state: str | None = None, task: str = TASK) -> dict:
   """Write the LeRobot v3.0 export of the complete dataset in `dataset_dir` into `out`;
@@ -395,7 +425,8 @@ def _export(files: list[str], out: str, video: bool, environment_state: str | No
     for name, values in frame.items():
       columns.setdefault(name, []).append(values)
       episode_stats.setdefault(name, []).append(feature_stats(values.reshape(t, -1)))
-    row |= {"success": bool(attrs["success"]), "source_file": os.path.basename(path)}
+    row |= {"success": bool(attrs["success"]), "source_file": os.path.basename(path),
+            ATTRS_COLUMN: _attrs_json(attrs, path)}
     episode_rows.append(row)
     start += t
   features = {name: {"dtype": "video" if name in writers else "image", "shape": shapes[name],
@@ -563,7 +594,10 @@ def _feature_keys(info: dict) -> dict[str, str]:
   images (FOREIGN, FOREIGN_IMAGES), and every other numeric feature to EXTRA + its name."""
   keys = {}
   ours = _ours(info)
-  inverse = {name: key for name, (key, _) in VECTORS.items()} if ours else dict(FOREIGN)
+  inverse = dict(FOREIGN)
+  if ours:
+    inverse = {name: key for name, (key, _) in VECTORS.items()}
+    inverse[AUDIO_SOURCE[1]] = AUDIO_SOURCE[0]
   if ours and ENVIRONMENT_STATE_SOURCE in info:
     inverse[ENVIRONMENT_STATE] = info[ENVIRONMENT_STATE_SOURCE]
   images = ([(to, key) for key, to in IMAGE_SOURCES.items()] if ours else [FOREIGN_IMAGES])
@@ -694,10 +728,15 @@ def import_dataset(lerobot_dir: str, out_dir: str, *, overwrite: bool = False) -
   and listed). Keys the episode layout requires and the dataset lacks are placeholders,
   listed in the `placeholders` attribute: zeros of the layout's width (/observations/qpos
   [T, 0]), /phase -1 and a pad /observations/tactile/none with no taxels [T, 0, 4].
-  Attributes: fps from info.json, `task` (the episode's first task), episode_index,
-  success from meta/episodes' `success` column or any `next.success` frame, else False
-  with `success_known` False, embodiment IMPORT_EMBODIMENT, scene the robot_type, seed 0
-  (LeRobot records none). The manifest declares every key's per-frame shape, so an action
+  Attributes: those of our export's episode file, restored from meta/episodes' ATTRS_COLUMN
+  (so retarget.load_robot_rate reads the import as it reads the original), plus `task`,
+  `success_known` True and `placeholders`; where that column is absent (a dataset from
+  elsewhere, or an export lerobot's delete_episodes rewrote): fps from info.json, `task`
+  (the episode's first task), episode_index, success from meta/episodes' `success` column
+  or any `next.success` frame, else False with `success_known` False, embodiment
+  IMPORT_EMBODIMENT, scene the robot_type, seed 0 (LeRobot records none). The manifest
+  requires IMPORT_ATTRS and every attribute all episodes have (hole_pos and tactile_fps for
+  a dataset of mjx_tactile.demos), and declares every key's per-frame shape, so an action
   of another width than 6 validates; episodes.read_episode, which checks the fixed layout,
   refuses it. Bad input raises LeRobotFormatError naming the file and field, before
   `out_dir` is touched."""
@@ -721,6 +760,8 @@ def import_dataset(lerobot_dir: str, out_dir: str, *, overwrite: bool = False) -
       raise LeRobotFormatError(f"{path}: missing data file (meta/episodes places episode "
                                f"{r['episode_index']}'s frames in it)")
     data_files[r["episode_index"]] = path
+    if _ours(info):
+      _recorded_attrs(r)   # a bad attributes cell is refused before OUT is touched
     for name in videos:
       if not isinstance(info.get("video_path"), str) or f"videos/{name}/chunk_index" not in r:
         raise LeRobotFormatError(f"{r['_file']}: video feature {name!r} needs info.json's "
@@ -736,7 +777,7 @@ def import_dataset(lerobot_dir: str, out_dir: str, *, overwrite: bool = False) -
              "--overwrite")
   manifest.write_plan(out_dir, {"remedy": f"re-import it with: {command}",
                                 "source": os.path.abspath(lerobot_dir)})
-  files, shapes, placeholders, success_known = [], None, set(), []
+  files, shapes, placeholders, success_known, attr_keys = [], None, set(), [], []
   table, table_path = None, None
   for r in rows:
     e = r["episode_index"]
@@ -746,6 +787,7 @@ def import_dataset(lerobot_dir: str, out_dir: str, *, overwrite: bool = False) -
                                               table_path)
     placeholders |= set(missing)
     success_known.append(attrs["success_known"])
+    attr_keys.append(list(attrs))
     step_shapes = {k: list(np.shape(v)[1:]) for k, v in _flat(episode).items()}
     if shapes is None:
       shapes = step_shapes
@@ -767,9 +809,13 @@ def import_dataset(lerobot_dir: str, out_dir: str, *, overwrite: bool = False) -
       "extra": {n: "/" + k for n, k in keys.items() if k.startswith(EXTRA)},
       "dropped": dropped, "placeholders": ["/" + k for k in sorted(placeholders)],
       "success_known": all(success_known),
+      "attributes_restored": sum(map(_has_attrs, rows)) if _ours(info) else 0,
   }
   write_json(os.path.join(out_dir, "summary.json"), summary, indent=2)
-  manifest.write_manifest(out_dir, files, shapes, IMPORT_ATTRS, command)
+  # every attribute all episodes have is required, as mjx_tactile.demos requires hole_pos...
+  common = [k for k in attr_keys[0] if all(k in keys_ for keys_ in attr_keys)]
+  required = IMPORT_ATTRS + tuple(k for k in common if k not in IMPORT_ATTRS)
+  manifest.write_manifest(out_dir, files, shapes, required, command)
   return summary
 
 
@@ -817,6 +863,8 @@ def _import_episode(root: str, info: dict, keys: dict[str, str], tasks: dict[int
       values = np.round(values.astype(np.float32).mean(-1)).astype(np.uint8)
     elif key.startswith(TACTILE_SOURCE[0]):
       values = values.reshape(t, -1, len(episode_files.TACTILE_CHANNELS))
+    elif key == AUDIO_SOURCE[0] and _ours(info):
+      values = values.reshape(t, -1, AUDIO_MELS)
     elif key == "phase":
       values = values.astype(np.int32)
     arrays[key] = values
@@ -845,14 +893,49 @@ def _import_episode(root: str, info: dict, keys: dict[str, str], tasks: dict[int
   success = row.get("success")
   if success is None and "next.success" in features and "next.success" in frames.column_names:
     success = bool(np.any(frames["next.success"].to_numpy(zero_copy_only=False)))
+  imported = {"task": str(names[0]), "success_known": success is not None,
+              "placeholders": placeholders}
+  recorded = _recorded_attrs(row) if _ours(info) else None
+  if recorded is not None:   # our export: the episode file's own attributes
+    return episode, {"episode_index": int(e), **recorded, **imported,
+                     "success_known": True}, placeholders
   attrs = {"scene": info.get("robot_type") or "lerobot", "embodiment": IMPORT_EMBODIMENT,
-           "seed": 0, "success": bool(success), "success_known": success is not None,
-           "fps": fps, "episode_index": int(e), "task": str(names[0]),
-           "placeholders": placeholders,
+           "seed": 0, "success": bool(success), "fps": fps, "episode_index": int(e),
+           **imported,
            "config": {"source": os.path.abspath(root), "codebase_version": "v3.0",
                       "robot_type": info.get("robot_type"), "tasks": list(names),
                       "features": {n: k for n, k in keys.items()}}}
   return episode, attrs, placeholders
+
+
+def _has_attrs(row: dict) -> bool:
+  """Whether the row has an ATTRS_COLUMN cell (pandas, which aggregate_datasets writes
+  with, can leave NaN where a concatenated source had no such column)."""
+  text = row.get(ATTRS_COLUMN)
+  return text is not None and not (isinstance(text, float) and np.isnan(text))
+
+
+def _recorded_attrs(row: dict) -> dict | None:
+  """The attributes our export stored in the episode's ATTRS_COLUMN, or None where the row
+  has none (an export from before the column, or one edited by lerobot's delete_episodes)."""
+  if not _has_attrs(row):
+    return None
+  text = row[ATTRS_COLUMN]
+  where = f"{row['_file']}: episode {row['episode_index']}: column {ATTRS_COLUMN!r}"
+  try:
+    attrs = json.loads(text)
+  except (TypeError, ValueError) as e:
+    raise LeRobotFormatError(f"{where}: not a JSON object ({e})") from None
+  if not isinstance(attrs, dict):
+    raise LeRobotFormatError(f"{where}: not a JSON object, got {str(text)[:40]!r}")
+  problems = [f"{k!r} {why}" for k in episode_files.REQUIRED_ATTRS + ("hole_pos", "tactile_fps")
+              if k in attrs and (why := episode_files._attr_problem(
+                  k, json.dumps(attrs[k]) if k == "config" else attrs[k]))]
+  missing = [k for k in episode_files.REQUIRED_ATTRS if k not in attrs]
+  if problems or missing:
+    raise LeRobotFormatError(f"{where}: " + "; ".join(
+        problems + ([f"missing {missing}"] if missing else [])))
+  return attrs
 
 
 # ---------------------------------------------------------------- command line
