@@ -113,6 +113,8 @@ def _image_dataset(path, episodes=3, t=10):
         "action": rng.normal(size=(t, 6)), "phase": np.zeros(t, np.int32)},
         {"scene": "PegInsertion", "config": {}, "embodiment": "robot", "seed": 0,
          "success": True, "fps": 20.0})
+  from mjx_tactile.datasets import manifest
+  manifest.write_manifest(str(path))
 
 
 def test_byol_job_resumes_exactly_and_names_missing_audio(tmp_path):

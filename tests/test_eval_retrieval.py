@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from configs import eval_retrieval as config_file
 from mjx_tactile.datasets import episodes as ep
+from mjx_tactile.datasets import manifest
 from mjx_tactile.eval_noise import EvalNoise, add_eval_noise
 from models import retrieval
 from models import retrieval_eval as rev
@@ -268,6 +269,8 @@ def datasets(tmp_path_factory):
   for e in range(5):
     _write(tameso, e, 12, rng, 9)
     _write(mimic, e, 10, rng, 12, images=True, audio=True)
+  manifest.write_manifest(str(tameso))
+  manifest.write_manifest(str(mimic))
   return str(tameso), str(mimic)
 
 

@@ -8,6 +8,7 @@ import pytest
 
 from configs import masked_encoder as config_file
 from mjx_tactile.datasets import episodes as ep
+from mjx_tactile.datasets import manifest
 from mjx_tactile.datasets import windows as window_files
 from models import trajectory_windows
 from train import masked_encoder as job
@@ -29,6 +30,7 @@ def _dataset(path, episodes=5, t=12):
         "action": action, "phase": np.zeros(t, np.int32)},
         {"scene": "PegInsertion", "config": {}, "embodiment": "robot", "seed": 0,
          "success": True, "fps": 20.0})
+  manifest.write_manifest(str(path))
 
 
 def _config(data, workdir, epochs):

@@ -1,6 +1,11 @@
 """train.residual, the main job: its CLI, its workdir, its stages in order, and the
 masked-trajectory-encoder prior it trains."""
 
+import os
+import pathlib
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,6 +15,8 @@ from configs import residual as residual_config
 from mjx_tactile.datasets import windows
 from tests.residual_fixtures import synthetic_demos
 from train import residual, run_directory
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def test_cli_refuses_unknown_keys_listing_the_valid_ones():
@@ -57,6 +64,21 @@ def test_a_workdir_of_another_config_is_refused_naming_the_key(tmp_path):
   cfg.ppo.num_envs = 64
   with pytest.raises(ValueError, match=r"ppo\.num_envs: workdir 32, config 64"):
     run_directory.claim(str(tmp_path), cfg, residual.FIXED_KEYS, "workdir")
+
+
+def test_the_cli_prints_a_user_error_as_one_line_without_a_traceback(tmp_path):
+  command = [sys.executable, "-m", "train.residual", "--config=configs/residual.py",
+             f"--config.workdir={tmp_path / 'run'}", "--config.ppo.num_timesteps=-5"]
+  out = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, timeout=300,
+                       env={**os.environ, "JAX_PLATFORMS": "cpu"})
+  assert out.returncode == 2
+  errors = [line for line in out.stderr.splitlines() if "[residual]" in line]
+  assert errors == ["[residual] error: ppo.num_timesteps must be > 0, got -5 "
+                    "(--debug shows the traceback)"]
+  assert "Traceback" not in out.stderr
+  debug = subprocess.run(command + ["--debug"], capture_output=True, text=True, cwd=ROOT,
+                         timeout=300, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+  assert debug.returncode != 0 and "Traceback" in debug.stderr
 
 
 def test_a_bad_ppo_size_is_refused_before_the_workdir_is_claimed(tmp_path):

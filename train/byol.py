@@ -20,6 +20,7 @@ from flax import struct
 from ml_collections import config_dict
 
 from mjx_tactile.datasets import episodes as episode_files
+from mjx_tactile.datasets import manifest
 from models import byol
 from train import supervised
 from train.run_directory import finite_or_none
@@ -45,7 +46,7 @@ def load_samples(config) -> np.ndarray:
   key = (f"observations/tactile_image/{config.pad}" if config.modality == "tactile"
          else "observations/audio")
   samples = []
-  for path in episode_files.episode_files(config.data_dir):
+  for path in manifest.check_dataset(config.data_dir):   # refuses a partial dataset
     arrays, _ = episode_files.read_episode(path)
     if key not in arrays:
       hint = " (record audio with --set audio=true)" if config.modality == "audio" else ""

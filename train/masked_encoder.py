@@ -19,7 +19,7 @@ import optax
 from flax import struct
 from ml_collections import config_dict
 
-from mjx_tactile.datasets import episodes as episode_files
+from mjx_tactile.datasets import manifest
 from mjx_tactile.datasets import windows as window_files
 from models import masked_trajectory_encoder as mte
 from models import trajectory_windows
@@ -100,7 +100,7 @@ def load_split_windows(config: config_dict.ConfigDict) -> tuple[dict, dict, int]
     raise FileNotFoundError(
         f"no dataset at {config.data_dir}; create one with: python -m mjx_tactile.demos "
         f"--env PegInsertion --episodes 300 --out {config.data_dir}")
-  files = episode_files.episode_files(config.data_dir)
+  files = manifest.check_dataset(config.data_dir)   # before any compute: refuses a partial one
   if len(files) < 2:
     raise ValueError(f"{config.data_dir}: need at least 2 episodes (train and validation), "
                      f"got {len(files)}")

@@ -14,6 +14,7 @@ checkpoints; finished variants are not retrained.
 """
 
 import os
+import shutil
 import sys
 import time
 
@@ -21,31 +22,25 @@ from train import headless_gl
 
 headless_gl.choose_mujoco_gl()   # before mujoco is imported
 
-import jax  # noqa: E402
-from absl import app, flags  # noqa: E402
-from ml_collections import config_dict, config_flags  # noqa: E402
+import jax
+from absl import app, flags
+from ml_collections import config_dict, config_flags
 
-from core import dotted  # noqa: E402
-from mjx_tactile import envs  # noqa: E402
-from mjx_tactile.datasets import episodes as episode_files  # noqa: E402
-from mjx_tactile.datasets import retarget, windows  # noqa: E402
-from models import encoder_prior  # noqa: E402
-from models import masked_trajectory_encoder as mte  # noqa: E402
-from tasks import residual_insertion as task  # noqa: E402
-from train import (  # noqa: E402
-  masked_encoder,
-  ppo,
-  residual_evaluation,
-  residual_report,
-  run_directory,  # noqa: E402
-)
-from train.stage_timer import stage  # noqa: E402
+from core import dotted
+from mjx_tactile import envs
+from mjx_tactile.datasets import manifest, retarget, windows
+from models import encoder_prior
+from models import masked_trajectory_encoder as mte
+from tasks import residual_insertion as task
+from train import masked_encoder, ppo, residual_evaluation, residual_report, run_directory
+from train.stage_timer import stage
 
 FIXED_KEYS = ("seed", "env", "task", "prior", "ppo", "demos.embodiment")
 
 _CONFIG = config_flags.DEFINE_config_file("config", "configs/residual.py")
 _RESUME = flags.DEFINE_bool("resume", False,
                             "continue the PPO runs in workdir from their checkpoints")
+_DEBUG = flags.DEFINE_bool("debug", False, "show the traceback of a user error")
 
 
 def check_override_keys(argv: list[str], config: config_dict.ConfigDict) -> None:
@@ -95,7 +90,13 @@ def train_encoder(cfg, demos, ctrl_dt: float) -> encoder_prior.WindowEncoder:
   if enc.model.window > cfg.task.history:
     raise ValueError(f"prior.encoder_config.model.window ({enc.model.window}) must be <= "
                      f"task.history ({cfg.task.history})")
-  if not (os.path.isdir(enc.data_dir) and episode_files.episode_files(enc.data_dir)):
+  try:
+    manifest.check_dataset(enc.data_dir)
+  except (FileNotFoundError, manifest.DatasetError) as e:
+    # the job's own derived data: a missing or partial copy is written again
+    if os.path.isdir(enc.data_dir):
+      print(f"[residual] rewriting {enc.data_dir} ({str(e).split(':', 2)[-1].strip()[:120]})")
+      shutil.rmtree(enc.data_dir)
     retarget.write_robot_rate_dataset(demos, enc.data_dir, 1.0 / ctrl_dt)
   print(f"[residual] masked trajectory encoder in {enc.workdir} (data {enc.data_dir})")
   masked_encoder.train_and_evaluate(enc, enc.workdir, progress=True)
@@ -173,7 +174,18 @@ def main(argv):
   logging.set_verbosity(logging.WARNING)
   from mjx_tactile import compilation_cache
   compilation_cache.enable()   # compiled MJX steps are reused by later runs and by --resume
-  run(_CONFIG.value, resume=_RESUME.value)
+  cfg = _CONFIG.value
+  try:
+    run(cfg, resume=_RESUME.value)
+  except KeyboardInterrupt:
+    print(f"[residual] interrupted: finished stages and PPO checkpoints are kept in "
+          f"{os.path.abspath(cfg.workdir)}; continue with --resume", file=sys.stderr)
+    sys.exit(130)
+  except (ValueError, OSError) as e:   # bad config values, paths and files: the user's to fix
+    if _DEBUG.value:
+      raise
+    print(f"[residual] error: {e} (--debug shows the traceback)", file=sys.stderr)
+    sys.exit(2)
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ from ml_collections import config_dict
 from configs import byol_tactile as byol_config_file
 from configs import masked_encoder as masked_config_file
 from mjx_tactile.datasets import episodes as episode_files
+from mjx_tactile.datasets import manifest
 from mjx_tactile.datasets import windows as window_files
 from mjx_tactile.eval_noise import EvalNoise, add_eval_noise
 from models import byol, retrieval, retrieval_eval, trajectory_windows
@@ -82,7 +83,7 @@ def _dataset_files(directory: str, field: str,
   if not os.path.isdir(directory):
     raise FileNotFoundError(f"{field}: no dataset at {directory}; create it with: "
                             + command.format(dir=directory))
-  files = episode_files.episode_files(directory)
+  files = manifest.check_dataset(directory)   # before any compute: refuses a partial one
   if len(files) < 2:
     raise ValueError(f"{field}: {directory} holds {len(files)} episode(s); a database and "
                      "queries need at least 2")
