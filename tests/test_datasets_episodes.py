@@ -1,5 +1,5 @@
 """Episode files: round trip, every corrupt-file case, atomic writes, the index
-(dataset manifests: tests/test_dataset_manifest.py)."""
+(dataset manifests: tests/test_datasets_manifest.py)."""
 
 import json
 import os
