@@ -19,7 +19,8 @@ def _episode(t=12, rng=None):
       "observations/ee_pose": rng.normal(size=(t, 7)),
       "observations/gripper_pose": rng.normal(size=(t, 7)),
       "observations/ft": rng.normal(size=(t, 6)),
-      "observations/tactile": {"left": rng.normal(size=(t, 9, 4)), "right": rng.normal(size=(t, 9, 4))},
+      "observations/tactile": {"left": rng.normal(size=(t, 9, 4)),
+                               "right": rng.normal(size=(t, 9, 4))},
       "observations/tactile_image": {"left": rng.integers(0, 255, (t, 3, 3), dtype=np.uint8)},
       "action": rng.uniform(-1, 1, (t, 6)),
       "phase": rng.integers(0, 4, t).astype(np.int32),
@@ -36,7 +37,8 @@ def test_round_trip(tmp_path):
   ep.write_episode(path, episode, ATTRS)
   arrays, attrs = ep.read_episode(path)
   np.testing.assert_array_equal(arrays["observations/qpos"], episode["observations/qpos"])
-  np.testing.assert_array_equal(arrays["observations/tactile/right"], episode["observations/tactile"]["right"])
+  np.testing.assert_array_equal(arrays["observations/tactile/right"],
+                                episode["observations/tactile"]["right"])
   np.testing.assert_array_equal(arrays["observations/tactile_image/left"],
                                 episode["observations/tactile_image"]["left"])
   np.testing.assert_array_equal(arrays["phase"], episode["phase"])
@@ -72,7 +74,8 @@ def test_missing_key_mismatched_lengths_and_nan_each_named(tmp_path):
   short = dict(base, action=base["action"][:-2])
   path = str(tmp_path / "short.hdf5")
   ep.write_episode(path, short, ATTRS)
-  with pytest.raises(ep.EpisodeError, match=r"short.hdf5: /observations/ee_pose has 12 steps but /action has 10"):
+  with pytest.raises(ep.EpisodeError,
+                     match=r"short.hdf5: /observations/ee_pose has 12 steps but /action has 10"):
     ep.read_episode(path)
 
   nan = dict(base)
@@ -80,7 +83,9 @@ def test_missing_key_mismatched_lengths_and_nan_each_named(tmp_path):
   nan["observations/ee_pose"][5, 2] = np.nan
   path = str(tmp_path / "nan.hdf5")
   ep.write_episode(path, nan, ATTRS)
-  with pytest.raises(ep.EpisodeError, match=r"nan.hdf5: /observations/ee_pose holds NaN or inf \(first at step 5\)"):
+  with pytest.raises(ep.EpisodeError,
+                     match=r"nan.hdf5: /observations/ee_pose holds NaN or inf "
+                           r"\(first at step 5\)"):
     ep.read_episode(path)
 
   with pytest.raises(ep.EpisodeError, match="missing attributes"):
@@ -129,6 +134,7 @@ def test_index_statistics_and_validation(tmp_path):
 
 def test_lerobot_export_round_trips(tmp_path):
   import pyarrow.parquet as pq
+
   from mjx_tactile.datasets import lerobot
   rng = np.random.default_rng(2)
   eps = [_episode(t, rng) for t in (5, 8)]

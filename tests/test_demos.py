@@ -9,8 +9,7 @@ import pytest
 from mjx_tactile import demos
 from mjx_tactile import embodiment as embodiments
 from mjx_tactile.datasets import episodes as ep
-from mjx_tactile.datasets import manifest
-from mjx_tactile.datasets import recording
+from mjx_tactile.datasets import manifest, recording
 
 SHORT = {"episode_length": 120}
 EXACT = {"hole_noise": 0.0}
@@ -58,7 +57,8 @@ def test_generation_is_deterministic_given_a_seed(robot_dataset, tmp_path):
     np.testing.assert_array_equal(arrays_a["phase"], arrays_b["phase"])
     for key in arrays_a:
       scale = float(np.abs(arrays_a[key]).max()) + 1e-9
-      np.testing.assert_allclose(arrays_a[key], arrays_b[key], rtol=0, atol=0.01 * scale, err_msg=key)
+      np.testing.assert_allclose(arrays_a[key], arrays_b[key], rtol=0, atol=0.01 * scale,
+                                 err_msg=key)
 
 
 def test_validate_cli_reports_every_problem(robot_dataset, tmp_path, capsys):
@@ -83,7 +83,8 @@ def test_validate_cli_reports_every_problem(robot_dataset, tmp_path, capsys):
 def test_generating_into_an_existing_dataset_is_refused_before_the_env_is_built(robot_dataset):
   out, _ = robot_dataset
   before = manifest.check_dataset(out)
-  with pytest.raises(demos.OutError, match="already holds a complete dataset .*--append.*--overwrite"):
+  with pytest.raises(demos.OutError,
+                     match="already holds a complete dataset .*--append.*--overwrite"):
     demos.generate("PegInsertion", 2, "robot", out, batch=2, seed=8, overrides=SHORT,
                    expert_overrides=EXACT, progress=False)
   assert manifest.check_dataset(out) == before   # nothing overwritten, nothing mixed in

@@ -15,9 +15,7 @@ from flax import struct
 
 from mjx_tactile import embodiment as embodiments
 from mjx_tactile.datasets import episodes as episode_files
-from mjx_tactile.datasets import manifest
-from mjx_tactile.datasets import processing
-from mjx_tactile.datasets import replay
+from mjx_tactile.datasets import manifest, processing, replay
 
 PADS = ("left", "right")
 
@@ -49,7 +47,8 @@ class RobotRateDemos:
 
 
 def robot_rate_episode(arrays: dict, attrs: dict, ctrl_dt: float, action_scale: float,
-                       demonstrator: embodiments.Embodiment, robot: embodiments.Embodiment) -> dict[str, np.ndarray]:
+                       demonstrator: embodiments.Embodiment,
+                       robot: embodiments.Embodiment) -> dict[str, np.ndarray]:
   """One episode's streams [T_r, ...] on the robot grid (period `ctrl_dt` s)."""
   fps = float(attrs["fps"])
   pose = arrays["observations/ee_pose"][:, :3]
@@ -83,7 +82,8 @@ def robot_rate_episode(arrays: dict, attrs: dict, ctrl_dt: float, action_scale: 
   return out
 
 
-def load_robot_rate(directory: str, ctrl_dt: float, action_scale: float, robot_name: str = "robot", successful_only: bool = True) -> RobotRateDemos:
+def load_robot_rate(directory: str, ctrl_dt: float, action_scale: float, robot_name: str = "robot",
+                    successful_only: bool = True) -> RobotRateDemos:
   """Every (successful) episode of the complete dataset in `directory` (its manifest is
   checked first), on the robot grid, padded to one length."""
   files = manifest.check_dataset(directory)
@@ -127,7 +127,8 @@ def write_robot_rate_dataset(demos: RobotRateDemos, directory: str, fps: float) 
                                   demos.tactile[d, :n, i]], axis=-1)
                for i, p in enumerate(PADS)}
     episode = {"observations/qpos": np.zeros((n, 1)),
-               "observations/ee_pose": np.concatenate([demos.hand_rel[d, :n], demos.hand_quat[d, :n]], -1),
+               "observations/ee_pose": np.concatenate([demos.hand_rel[d, :n],
+                                                       demos.hand_quat[d, :n]], -1),
                "observations/gripper_pose": demos.gripper_rel[d, :n],
                "observations/ft": demos.ft[d, :n], "observations/tactile": tactile,
                "action": demos.action[d, :n], "phase": np.zeros(n, np.int32)}

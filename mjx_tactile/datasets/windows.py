@@ -9,8 +9,7 @@ arm [W, H, 7], gripper [W, H, 7]. W windows, H window length.
 import numpy as np
 
 from mjx_tactile.datasets import episodes as episode_files
-from mjx_tactile.datasets import manifest
-from mjx_tactile.datasets import retarget
+from mjx_tactile.datasets import manifest, retarget
 
 STREAMS = ("taxels", "action", "ft", "arm", "gripper")
 

@@ -21,7 +21,6 @@ from core.trees import tree_where
 from mjx_tactile import audio, mjx_internals, tactile
 from mjx_tactile.scenes import peg_insertion as scene
 
-
 # randomization fields that reset() also takes as runtime values (the rest shape the scene)
 RUNTIME_RANDOMIZATION = ("hole_offset_min", "hole_offset_max", "hole_tilt_max",
                          "grasp_misalignment_max")
@@ -69,7 +68,8 @@ def _validate(cfg: config_dict.ConfigDict) -> None:
     raise ValueError("randomization.hole_offset_min/max must satisfy 0 <= min <= max <= 0.02 m, "
                      f"got {r.hole_offset_min}, {r.hole_offset_max}")
   if not 0 <= r.hole_tilt_max <= np.deg2rad(10):
-    raise ValueError(f"randomization.hole_tilt_max must be in [0, 10 deg], got {r.hole_tilt_max} rad")
+    raise ValueError("randomization.hole_tilt_max must be in [0, 10 deg], got "
+                     f"{r.hole_tilt_max} rad")
   if not 0 <= r.grasp_misalignment_max <= np.deg2rad(20):
     raise ValueError("randomization.grasp_misalignment_max must be in [0, 20 deg], got "
                      f"{r.grasp_misalignment_max} rad")
@@ -249,7 +249,8 @@ class PegInsertion(Env):
     delta = jnp.clip(action, -1.0, 1.0) * scale
     lim = jnp.array([cfg.workspace_radius] * 3 + [0.5] * 3)
     target = jnp.clip(state.info["target"] + delta, -lim, lim)
-    data = state.pipeline_state.replace(ctrl=state.pipeline_state.ctrl.at[self._hand_ctrl].set(target))
+    data = state.pipeline_state.replace(
+        ctrl=state.pipeline_state.ctrl.at[self._hand_ctrl].set(target))
 
     def substep(data, _):
       data = mjx.step(self._mjx_model, data)
@@ -320,7 +321,8 @@ class PegInsertion(Env):
     t = self._config.tactile
     reading = self._sensors.read(data)
     obs = {
-        "tactile": tactile.penalty_forces(reading, t.normal_stiffness, t.shear_stiffness, t.friction),
+        "tactile": tactile.penalty_forces(reading, t.normal_stiffness, t.shear_stiffness,
+                                          t.friction),
         "ft": jnp.concatenate([data.sensordata[self._ft_adr:self._ft_adr + 3],
                                data.sensordata[self._tq_adr:self._tq_adr + 3]]),
         "ee_pose": jnp.concatenate([data.xpos[self._hand_body], data.xquat[self._hand_body]]),
