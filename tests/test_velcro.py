@@ -1,0 +1,96 @@
+"""VelcroFastening: bad config, the expert that feels hook and loop against a blind one, images
+and pads in one step, blow-up recovery. Two compiled programs: the expert run, env.step."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjx_tactile
+from mjx_tactile.experts import bimanual as expert
+
+TINY = {"cameras.width": 8, "cameras.height": 6, "episode_length": 170}
+STEPS = 170
+# episodes 0-3 feel the face, 4-7 guess it; the seed is one whose draws include both faces
+# for both kinds of expert
+SEED, BLIND = 0, np.array([False] * 4 + [True] * 4)
+
+
+@pytest.fixture(scope="module")
+def env():
+  return mjx_tactile.make("VelcroFastening", **TINY)
+
+
+@pytest.fixture(scope="module")
+def demo(env):
+  run = expert.make_run(env, expert.default_config(), STEPS, "VelcroFastening")
+  return jax.device_get(run(expert.episode_keys(SEED, 0, len(BLIND)), BLIND))
+
+
+@pytest.mark.parametrize("overrides,match", [
+    ({"randomization.hook_flip_probability": 2.0}, "hook_flip_probability must be in"),
+    ({"cameras.names": "top,side"}, "cameras.names must be distinct names of"),
+    ({"cameras.width": 0}, r"cameras.width must be an integer number of pixels"),
+    ({"fasten_area": 1.5}, r"fasten_area must be in \(0, 1\]"),
+    ({"scene.loop_height": 0.001}, "loop_height < hook_height"),
+    ({"ctrl_dt": 0.021}, "multiple of scene.rig.timestep"),
+    ({"nope": 1}, "unknown config key 'nope'"),
+])
+def test_bad_config_names_the_field(overrides, match):
+  with pytest.raises(ValueError, match=match):
+    mjx_tactile.make("VelcroFastening", **overrides)
+
+
+def test_observation_and_action_layout(env):
+  assert "VelcroFastening" in mjx_tactile.registered()
+  sizes = env.observation_size
+  assert sizes["tactile"] == (4, 768, 3) and sizes["ft"] == (2, 6) and sizes["qpos"] == (14,)
+  assert sizes["images"] == {"top": (6, 8), "left_wrist": (6, 8), "right_wrist": (6, 8)}
+  assert env.action_size == 14
+
+
+@pytest.mark.slow
+def test_images_and_pads_in_one_batched_step(env, demo):
+  T, B = STEPS, len(BLIND)
+  chex.assert_shape(demo.obs["tactile"], (T, B, 4, 768, 3))
+  for name in env.camera_names:
+    chex.assert_shape(demo.obs["images"][name], (T, B, 6, 8))
+  chex.assert_tree_all_finite(demo.obs)
+  top = demo.obs["images"]["top"]
+  assert 0 < top.min() < top.max() <= env.config.cameras.max_depth
+
+
+@pytest.mark.slow
+def test_expert_feels_the_teeth_and_succeeds(demo):
+  flipped, face, sub = demo.flipped, demo.face, demo.subtasks
+  felt = ~BLIND
+  assert set(flipped[felt]) == {False, True}, "the seed must draw both faces"
+  # face +1: the hook under finger a (+y), i.e. not turned over
+  np.testing.assert_array_equal(face[felt] > 0, ~flipped[felt])
+  assert sub[felt].all(), f"tactile expert subtasks {sub[felt]}"
+
+
+@pytest.mark.slow
+def test_blind_expert_aligns_only_when_its_guess_is_right(demo):
+  blind = BLIND
+  right = (demo.face > 0) == ~demo.flipped
+  assert set(right[blind]) == {False, True}, "the seed must give right and wrong guesses"
+  assert demo.subtasks[blind, 0].all()                          # it still grasps
+  np.testing.assert_array_equal(demo.subtasks[blind, 1], right[blind])
+  # hook on hook does not fasten
+  assert not demo.subtasks[blind & ~right, 2].any()
+
+
+@pytest.mark.slow
+def test_forced_blowup_resets_cleanly(env):
+  step = jax.jit(env.step)
+  state = jax.jit(env.reset)(jax.random.PRNGKey(1))
+  bad = state.replace(pipeline_state=state.pipeline_state.replace(
+      qvel=state.pipeline_state.qvel.at[3].set(jnp.nan)))
+  out = step(bad, jnp.zeros(14))
+  assert float(out.done) == 1.0 and float(out.metrics["blowup"]) == 1.0
+  chex.assert_tree_all_finite(out.obs)
+  np.testing.assert_allclose(out.pipeline_state.qpos, state.info["init_qpos"], atol=1e-6)
+  after = step(out, jnp.zeros(14))
+  chex.assert_tree_all_finite(after.pipeline_state.qvel)
