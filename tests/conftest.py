@@ -25,6 +25,15 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
 import mjx_tactile  # noqa: E402
 
 TINY_ENV = {"ctrl_dt": 0.02, "episode_length": 40}
+# Fixtures that compile the peg env's step (~35 s on 2 cores): a test using one is slow.
+ENV_STEP_FIXTURES = {"env", "jit_reset", "jit_step"}
+
+
+def pytest_collection_modifyitems(config, items):
+  del config
+  for item in items:
+    if ENV_STEP_FIXTURES & set(getattr(item, "fixturenames", ())):
+      item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="session")

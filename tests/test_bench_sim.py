@@ -2,9 +2,12 @@
 
 import mujoco
 import numpy as np
+import pytest
 
 import mjx_tactile
 from bench import sim
+
+pytestmark = pytest.mark.slow   # compiles the benchmark's MJX step
 
 
 def test_start_states_are_what_their_names_say():

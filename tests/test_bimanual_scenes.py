@@ -12,6 +12,8 @@ from mjx_tactile import tactile, texture
 from mjx_tactile.scenes import bimanual, velcro, zip_tie
 
 
+pytestmark = pytest.mark.slow   # C MuJoCo and MJX on two 3072-taxel scenes
+
 def _grasped(m, cfg_rig, grasp_site: str, root_joint: str, flip: bool, seconds=0.8):
   """C MuJoCo data with the left hand closed on the object at `grasp_site`."""
   d = mujoco.MjData(m)

@@ -16,6 +16,8 @@ from mujoco import mjx
 
 from mjx_tactile import cameras
 
+pytestmark = pytest.mark.slow   # compiles mjx.step and the ray casts
+
 W, H = 16, 12
 MAX_DEPTH = 1.0  # the far end of the floor seen by "overhead" lies beyond it
 # 12 vertices of an icosahedron, 10 cm across: a convex mesh whose faces MuJoCo's hull makes

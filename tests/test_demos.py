@@ -11,6 +11,8 @@ from mjx_tactile import embodiment as embodiments
 from mjx_tactile.datasets import episodes as ep
 from mjx_tactile.datasets import manifest, recording
 
+pytestmark = pytest.mark.slow   # generates demonstrations (compiles the env and the expert)
+
 SHORT = {"episode_length": 120}
 EXACT = {"hole_noise": 0.0}
 

@@ -107,6 +107,7 @@ def _compare_after_steps(cfg, nstep=20):
   return m, d, dx
 
 
+@pytest.mark.slow   # compiles an MJX step per peg shape
 @pytest.mark.parametrize("shape", ["cube", "cylinder"])
 def test_mjx_matches_c_mujoco_after_20_steps(shape):
   # As MuJoCo's own mjx tests: step both from the same state and compare the state.

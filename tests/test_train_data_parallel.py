@@ -12,6 +12,8 @@ import pytest
 
 from train import data_parallel
 
+pytestmark = pytest.mark.slow   # trains in a 4-device subprocess
+
 RUN = textwrap.dedent("""
     import sys, jax, numpy as np
     sys.path.insert(0, "tests")

@@ -22,6 +22,8 @@ from train import eval_retrieval as job
 from train import retrieval_evaluation as evaluation
 from train import retrieval_report as report
 
+pytestmark = pytest.mark.slow   # trains encoders and BYOL for the offline tables
+
 SCALE = {"position": 0.002, "rotation": 0.02}
 
 

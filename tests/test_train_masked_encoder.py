@@ -13,6 +13,8 @@ from mjx_tactile.datasets import windows as window_files
 from models import trajectory_windows
 from train import masked_encoder as job
 
+pytestmark = pytest.mark.slow   # trains the encoder, twice for resume
+
 
 def _dataset(path, episodes=5, t=12):
   rng = np.random.default_rng(0)
