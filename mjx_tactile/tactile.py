@@ -189,16 +189,16 @@ class TactileSensors:
 
   @property
   def names(self) -> tuple[str, ...]:
-    return tuple(l.name for l in self._layouts)
+    return tuple(layout.name for layout in self._layouts)
 
   @property
   def num_taxels(self) -> tuple[int, ...]:
-    return tuple(len(l.taxel_local) for l in self._layouts)
+    return tuple(len(layout.taxel_local) for layout in self._layouts)
 
   @property
   def grid_shapes(self) -> tuple[tuple[int, int], ...]:
     """(H, W) of each sensor's taxel grid; (0, 0) if the mesh is not a regular grid."""
-    return tuple(l.grid_index.shape for l in self._layouts)
+    return tuple(layout.grid_index.shape for layout in self._layouts)
 
   def grid_index(self, sensor: int) -> np.ndarray:
     return self._layouts[sensor].grid_index
@@ -237,7 +237,8 @@ class TactileSensors:
     v_sensor = self._point_velocity(data, layout.weld_id, taxels)
     for k, cand in enumerate(layout.candidates):
       local = (taxels - data.geom_xpos[cand.geom_id]) @ data.geom_xmat[cand.geom_id]
-      dist = sdf.DISTANCE_BY_GEOM_TYPE[cand.geom_type](local, jnp.asarray(self._geom_size[cand.geom_id]))
+      dist = sdf.DISTANCE_BY_GEOM_TYPE[cand.geom_type](local,
+                                                       jnp.asarray(self._geom_size[cand.geom_id]))
       if cand.geom_id in self._offsets:
         dist = dist - self._offsets[cand.geom_id](local)
       pen = jnp.where(active[k], -jnp.minimum(dist, 0.0), 0.0)

@@ -11,7 +11,6 @@ from mujoco import mjx
 from mjx_tactile import tactile, texture
 from mjx_tactile.scenes import bimanual, velcro, zip_tie
 
-
 pytestmark = pytest.mark.slow   # C MuJoCo and MJX on two 3072-taxel scenes
 
 def _grasped(m, cfg_rig, grasp_site: str, root_joint: str, flip: bool, seconds=0.8):
@@ -126,9 +125,9 @@ def test_texture_heights_by_hand():
 def test_pawl_passes_the_teeth_side_and_stops_the_other():
   cfg = zip_tie.default_config()
   past_exit = cfg.slot_length + 0.008
-  assert _insert(cfg, flip=False, roll=0.0) > past_exit          # teeth face the pawl side
-  assert _insert(cfg, flip=True, roll=np.pi) > past_exit         # turned over, then rolled back
-  assert _insert(cfg, flip=True, roll=0.0) < 0.005               # teeth away: the rib meets the pawl
+  assert _insert(cfg, flip=False, roll=0.0) > past_exit         # teeth face the pawl side
+  assert _insert(cfg, flip=True, roll=np.pi) > past_exit        # turned over, then rolled back
+  assert _insert(cfg, flip=True, roll=0.0) < 0.005              # teeth away: the rib meets the pawl
   assert _insert(cfg, flip=False, roll=np.pi) < 0.005
 
 

@@ -18,7 +18,8 @@ def registered() -> tuple[str, ...]:
   return tuple(_ENVS)
 
 
-def apply_overrides(cfg: config_dict.ConfigDict, overrides: dict[str, Any]) -> config_dict.ConfigDict:
+def apply_overrides(cfg: config_dict.ConfigDict,
+                    overrides: dict[str, Any]) -> config_dict.ConfigDict:
   """A copy of `cfg` with `overrides` applied; keys are dotted paths (`scene.peg_size`) or
   nested dicts. An unknown key raises ValueError listing the valid keys."""
   cfg = config_dict.ConfigDict(cfg.to_dict())

@@ -112,14 +112,16 @@ class BimanualEnv(Env):
     act = lambda name: name2id(mujoco.mjtObj.mjOBJ_ACTUATOR, name)
     # Ids are looked up once, here, never inside step.
     self._hand_ctrl = np.array([[act(f"act_{a}_{j}") for j in rig.HAND_JOINTS] for a in rig.ARMS])
-    self._finger_ctrl = np.array([[act(f"act_finger_{a}_{f}") for f in rig.FINGERS] for a in rig.ARMS])
+    self._finger_ctrl = np.array([[act(f"act_finger_{a}_{f}") for f in rig.FINGERS]
+                                  for a in rig.ARMS])
     qadr = lambda joint: int(m.jnt_qposadr[name2id(mujoco.mjtObj.mjOBJ_JOINT, joint)])
     self._hand_qpos = np.array([[qadr(f"{a}_{j}") for j in rig.HAND_JOINTS] for a in rig.ARMS])
     self._finger_qpos = np.array([[qadr(f"finger_{a}_{f}") for f in rig.FINGERS] for a in rig.ARMS])
     self._hand_body = np.array([name2id(mujoco.mjtObj.mjOBJ_BODY, f"{a}_hand") for a in rig.ARMS])
     sensor_adr = lambda name: int(m.sensor_adr[name2id(mujoco.mjtObj.mjOBJ_SENSOR, name)])
     self._ft_adr = np.array([[sensor_adr(f"{a}_wrist_force") + k for k in range(3)] +
-                             [sensor_adr(f"{a}_wrist_torque") + k for k in range(3)] for a in rig.ARMS])
+                             [sensor_adr(f"{a}_wrist_torque") + k for k in range(3)]
+                             for a in rig.ARMS])
     scene_rig = cfg.scene.rig
     self._finger_range = (scene_rig.finger_close, scene_rig.finger_open)
     self._cameras = {name: cameras.make_camera(m, name, cfg.cameras.width, cfg.cameras.height,
@@ -274,12 +276,15 @@ class BimanualEnv(Env):
   def _observation(self, data: mjx.Data) -> dict:
     t = self._config.tactile
     reading = self.tactile_reading(data)
-    qpos = jnp.concatenate([data.qpos[self._hand_qpos], data.qpos[self._finger_qpos[:, :1]]], axis=1)
+    qpos = jnp.concatenate([data.qpos[self._hand_qpos], data.qpos[self._finger_qpos[:, :1]]],
+                           axis=1)
     obs = {
-        "tactile": tactile.penalty_forces(reading, t.normal_stiffness, t.shear_stiffness, t.friction),
+        "tactile": tactile.penalty_forces(reading, t.normal_stiffness, t.shear_stiffness,
+                                          t.friction),
         "ft": data.sensordata[self._ft_adr],
         "qpos": qpos.ravel(),
-        "ee_pose": jnp.concatenate([data.xpos[self._hand_body], data.xquat[self._hand_body]], axis=1),
+        "ee_pose": jnp.concatenate([data.xpos[self._hand_body], data.xquat[self._hand_body]],
+                                   axis=1),
     }
     if self._cameras:
       obs["images"] = self.render(data)

@@ -122,7 +122,8 @@ class VelcroFastening(bimanual.BimanualEnv):
     lifted = data.xpos[self._strip_body][2] > info["strip_start"][2] + cfg.grasp_lift
     grasp = held & lifted
     loop_down = self.hook_normal(data)[2] > jnp.cos(cfg.align_angle)
-    height = data.xpos[self._strip_body][2] - cfg.scene.strip_thickness / 2 - scene.strip_a_top(cfg.scene)
+    height = (data.xpos[self._strip_body][2] - cfg.scene.strip_thickness / 2
+              - scene.strip_a_top(cfg.scene))
     over = self.overlap_fraction(data) >= cfg.fasten_area
     align = loop_down & over & (height < cfg.align_height)
     pressed = align & (self.press_force(data) >= cfg.fasten_force)

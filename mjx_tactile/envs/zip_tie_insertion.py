@@ -60,7 +60,8 @@ def _validate(cfg: config_dict.ConfigDict) -> None:
     if not value > 0:
       raise ValueError(f"{field} must be > 0, got {value}")
   if cfg.insert_depth > scene.tip_offset(cfg.scene) - cfg.scene.slot_length:
-    raise ValueError(f"insert_depth must be <= {scene.tip_offset(cfg.scene) - cfg.scene.slot_length} m "
+    raise ValueError("insert_depth must be <= "
+                     f"{scene.tip_offset(cfg.scene) - cfg.scene.slot_length} m "
                      "(the strap's insertable length past the slot), got {cfg.insert_depth}")
 
 

@@ -288,7 +288,8 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int, task_name: str,
       return (state, expert, finished, since), record
 
     carry = (state, expert, jnp.zeros((), bool), jnp.zeros((), jnp.int32))
-    (state, expert, _, _), (obs, action, phase, valid) = jax.lax.scan(body, carry, None, length=steps)
+    (state, expert, _, _), (obs, action, phase, valid) = jax.lax.scan(body, carry, None,
+                                                                      length=steps)
     done = state.info["subtask_done"]
     return (obs, action, phase, valid, done, done[-1], jnp.sum(valid).astype(jnp.int32),
             expert.face, state.info[flip_key])
@@ -321,7 +322,7 @@ def episodes_from_demonstrations(demo: Demonstrations, env: Env, first_index: in
   (0 at the camera, 255 at cameras.max_depth), `observations/tactile/<pad>` [T, N, 4]
   (depth, F_n, F_t1, F_t2), `observations/ft` [T, 2, 6], `observations/ee_pose` [T, 2, 7],
   `action` [T, 14], `phase` [T]."""
-  from mjx_tactile import cameras   # noqa: PLC0415 (only recording needs image encoding)
+  from mjx_tactile import cameras  # noqa: PLC0415 (only recording needs image encoding)
   arrays = jax.device_get(demo.obs)
   action, phase = np.asarray(demo.action), np.asarray(demo.phase)
   k_n = env.config.tactile.normal_stiffness

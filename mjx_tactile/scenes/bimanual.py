@@ -118,25 +118,42 @@ def _hand(cfg, arm: str) -> str:
   pht = cfg.pad_half_thickness
   pad_box = fmt([cfg.pad_half_width, cfg.pad_half_height, pht])
   fingers = []
-  for f, sign, quat in (("a", 1, "0.70710678 -0.70710678 0 0"), ("b", -1, "0.70710678 0.70710678 0 0")):
+  for f, sign, quat in (("a", 1, "0.70710678 -0.70710678 0 0"),
+                        ("b", -1, "0.70710678 0.70710678 0 0")):
     name = f"{arm}_{f}"
+    slide = (f'<joint name="finger_{name}" type="slide" axis="0 {sign} 0" range="-0.005 0.04" '
+             'damping="5" armature="0.01"/>')
+    pad = (f'<geom name="pad_{name}" type="box" size="{pad_box}" pos="0 {sign * pht:.6g} 0" '
+           f'quat="{quat}"\n'
+           f'                contype="{pad_bit(arm)}" '
+           f'friction="{cfg.pad_friction:.6g} 0.005 0.0001" solref="0.005 1" mass="0.05" '
+           'rgba="0.2 0.2 0.25 1"/>')
+    taxels = (f'<geom name="taxels_{name}" class="taxels" mesh="plate_{name}" '
+              f'pos="0 {sign * pht:.6g} 0" quat="{quat}"/>')
+    finger = (f'<geom name="finger_{name}" type="box" size="0.004 0.002 0.02" '
+              f'pos="0 {sign * (2 * pht + 0.002):.6g} 0.022" mass="0.02" rgba="0.35 0.35 0.4 1"/>')
     fingers.append(f"""
         <body name="finger_{name}" gravcomp="1">
-          <joint name="finger_{name}" type="slide" axis="0 {sign} 0" range="-0.005 0.04" damping="5" armature="0.01"/>
-          <geom name="pad_{name}" type="box" size="{pad_box}" pos="0 {sign * pht:.6g} 0" quat="{quat}"
-                contype="{pad_bit(arm)}" friction="{cfg.pad_friction:.6g} 0.005 0.0001" solref="0.005 1" mass="0.05" rgba="0.2 0.2 0.25 1"/>
-          <geom name="taxels_{name}" class="taxels" mesh="plate_{name}" pos="0 {sign * pht:.6g} 0" quat="{quat}"/>
-          <geom name="finger_{name}" type="box" size="0.004 0.002 0.02" pos="0 {sign * (2 * pht + 0.002):.6g} 0.022" mass="0.02" rgba="0.35 0.35 0.4 1"/>
+          {slide}
+          {pad}
+          {taxels}
+          {finger}
         </body>""")
   up = GRIPPER_ABOVE_TCP
+  flange = (f'<geom name="{arm}_flange" type="box" size="0.02 0.02 0.005" pos="0 0 {up:.6g}" '
+            'mass="0.3" rgba="0.4 0.4 0.45 1"/>')
+  wrist_camera = (f'<camera name="{arm}_wrist" pos="0 -0.045 {up:.6g}" '
+                  f'xyaxes="{_look_at_xyaxes([0, 0.045, -up])}" fovy="{cfg.camera_fovy:.6g}"/>')
+  palm = (f'<geom name="{arm}_palm" type="box" size="0.012 0.018 0.004" pos="0 0 0.046" '
+          'mass="0.2" rgba="0.3 0.3 0.35 1"/>')
   return f"""
     <body name="{arm}_hand" pos="{fmt(home)}" gravcomp="1">
       {" ".join(joints)}
-      <geom name="{arm}_flange" type="box" size="0.02 0.02 0.005" pos="0 0 {up:.6g}" mass="0.3" rgba="0.4 0.4 0.45 1"/>
+      {flange}
       <body name="{arm}_gripper" gravcomp="1">
         <site name="{arm}_ft" pos="0 0 {up:.6g}" size="0.003"/>
-        <camera name="{arm}_wrist" pos="0 -0.045 {up:.6g}" xyaxes="{_look_at_xyaxes([0, 0.045, -up])}" fovy="{cfg.camera_fovy:.6g}"/>
-        <geom name="{arm}_palm" type="box" size="0.012 0.018 0.004" pos="0 0 0.046" mass="0.2" rgba="0.3 0.3 0.35 1"/>
+        {wrist_camera}
+        {palm}
         {"".join(fingers)}
       </body>
     </body>"""
@@ -172,6 +189,8 @@ def assemble(cfg: config_dict.ConfigDict, model_name: str, defaults: str, assets
            f'scale="{fmt([half_w, half_h, cfg.pad_half_thickness])}"')
   plates = "\n    ".join(f'<mesh name="plate_{arm}_{f}" {plate}/>' for arm in ARMS for f in FINGERS)
   fovy = cfg.camera_fovy
+  top_camera = (f'<camera name="top" pos="0.02 0 {cfg.top_camera_height:.6g}" xyaxes="1 0 0 0 1 0" '
+                f'fovy="{fovy:.6g}"/>')
   return f"""<mujoco model="{model_name}">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{cfg.timestep:.6g}" integrator="Euler" cone="pyramidal" solver="Newton"
@@ -190,7 +209,7 @@ def assemble(cfg: config_dict.ConfigDict, model_name: str, defaults: str, assets
   <worldbody>
     <light pos="0 0 0.8" dir="0 0 -1"/>
     <geom name="table" type="box" size="0.4 0.3 0.01" pos="0 0 -0.01" rgba="0.35 0.3 0.25 1"/>
-    <camera name="top" pos="0.02 0 {cfg.top_camera_height:.6g}" xyaxes="1 0 0 0 1 0" fovy="{fovy:.6g}"/>
+    {top_camera}
     {world}
     {_hand(cfg, "left")}
     {_hand(cfg, "right")}

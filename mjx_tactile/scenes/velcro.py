@@ -86,14 +86,22 @@ def build_xml(cfg: config_dict.ConfigDict) -> str:
   ht, hw = cfg.strip_thickness / 2, cfg.strip_width / 2
   pads = bimanual.LEFT_PAD | bimanual.RIGHT_PAD
   a_pos = cfg.strip_a_pos
+  block = ('<geom name="block" type="box" '
+           f'size="{fmt([cfg.strip_a_length / 2, hw + 0.005, (a_pos[2] - ht) / 2])}" '
+           f'pos="{fmt([a_pos[0], a_pos[1], (a_pos[2] - ht) / 2])}" rgba="0.5 0.5 0.55 1"/>')
+  strip_a = (f'<geom name="strip_a" type="box" size="{fmt([cfg.strip_a_length / 2, hw, ht])}" '
+             f'pos="{fmt(a_pos)}" conaffinity="{_STRIP_BIT}"\n'
+             '          solref="0.005 1" rgba="0.15 0.15 0.15 1"/>')
+  strip_b = (f'<geom name="strip_b" type="box" size="{fmt([cfg.strip_b_length / 2, ht, hw])}" '
+             f'contype="{_STRIP_BIT}" conaffinity="{pads}"\n'
+             f'            solref="0.005 1" density="{cfg.strip_density:.6g}" '
+             'rgba="0.15 0.15 0.15 1"/>')
   world = f"""
-    <geom name="block" type="box" size="{fmt([cfg.strip_a_length / 2, hw + 0.005, (a_pos[2] - ht) / 2])}" pos="{fmt([a_pos[0], a_pos[1], (a_pos[2] - ht) / 2])}" rgba="0.5 0.5 0.55 1"/>
-    <geom name="strip_a" type="box" size="{fmt([cfg.strip_a_length / 2, hw, ht])}" pos="{fmt(a_pos)}" conaffinity="{_STRIP_BIT}"
-          solref="0.005 1" rgba="0.15 0.15 0.15 1"/>
+    {block}
+    {strip_a}
     <body name="strip_b" pos="{fmt(cfg.strip_b_start)}" gravcomp="1">
       <joint name="strip_b_root" type="free" armature="1e-5"/>
-      <geom name="strip_b" type="box" size="{fmt([cfg.strip_b_length / 2, ht, hw])}" contype="{_STRIP_BIT}" conaffinity="{pads}"
-            solref="0.005 1" density="{cfg.strip_density:.6g}" rgba="0.15 0.15 0.15 1"/>
+      {strip_b}
       <site name="strip_b_grasp" pos="{cfg.grasp_offset:.6g} 0 0" size="0.001"/>
     </body>"""
   return bimanual.assemble(cfg.rig, "velcro_fastening", "", "", world)

@@ -13,10 +13,10 @@ tactile-only texture (mjx_tactile.texture: ridges across the strap, `tooth_pitch
 
 The pawl: a capsule rib runs along the front of the toothed face (`strap_rib`). The slot's
 toothed-side wall (+y of the head) is two capsules with a groove between them that lets
-the rib through; on the smooth side (-y) a `pawl` box, felt by the rib alone, spans the slot. With the
-teeth on the +y side the rib runs in the groove; turned over, the rib meets the pawl and
-the strap cannot shift aside (the +y capsules hold it), so it does not go in. The rib
-stands `rib_height` proud of the face, under a millimetre: the cameras cannot tell it.
+the rib through; on the smooth side (-y) a `pawl` box, felt by the rib alone, spans the
+slot. With the teeth on the +y side the rib runs in the groove; turned over, the rib meets
+the pawl and the strap cannot shift aside (the +y capsules hold it), so it does not go in.
+The rib stands `rib_height` proud of the face, under a millimetre: the cameras cannot tell it.
 
 Head frame: the slot runs along +x from its entrance (x = 0) to its exit (x = slot_length),
 centred on y = z = 0; it is a fixed body at `head_pos`.
@@ -82,7 +82,8 @@ def validate(cfg: config_dict.ConfigDict) -> None:
   pad_half_w = cfg.rig.pad_half_width
   if abs(cfg.grasp_offset) + pad_half_w > cfg.root_length / 2:
     raise ValueError(f"grasp_offset ({cfg.grasp_offset} m) puts the pads (half width "
-                     f"{pad_half_w} m) past the end of strap_0 (half length {cfg.root_length / 2} m)")
+                     f"{pad_half_w} m) past the end of strap_0 (half length "
+                     f"{cfg.root_length / 2} m)")
 
 
 def teeth(cfg) -> texture.Texture:
@@ -113,17 +114,27 @@ def _strap(cfg) -> str:
   links = []
   for i in range(1, cfg.trailing_segments + 1):
     pos = -hl if i == 1 else -seg
+    hinge = (f'<joint name="strap_hinge_{i}" type="hinge" axis="0 0 1" stiffness="0.002" '
+             'damping="2e-4" armature="1e-5"/>')
+    link = (f'<geom name="strap_{i}" type="box" size="{fmt([seg / 2, ht, hw])}" '
+            f'pos="{-seg / 2:.6g} 0 0" density="1100" rgba="0.9 0.9 0.85 1"/>')
     links.append(f"""<body name="strap_{i}" pos="{pos:.6g} 0 0" gravcomp="1">
-        <joint name="strap_hinge_{i}" type="hinge" axis="0 0 1" stiffness="0.002" damping="2e-4" armature="1e-5"/>
-        <geom name="strap_{i}" type="box" size="{fmt([seg / 2, ht, hw])}" pos="{-seg / 2:.6g} 0 0" density="1100" rgba="0.9 0.9 0.85 1"/>""")
+        {hinge}
+        {link}""")
   chain = "\n        ".join(links) + "\n      " + "</body>" * cfg.trailing_segments
+  root = (f'<geom name="strap_0" type="box" size="{fmt([hl, ht, hw])}" contype="{_STRAP_BIT}" '
+          f'conaffinity="{bimanual.pad_bit(GRASP_ARM)}"\n'
+          f'            solref="0.005 1" density="{cfg.root_density:.6g}" '
+          'rgba="0.9 0.9 0.85 1"/>')
+  rib = (f'<geom name="strap_rib" type="capsule" size="{cfg.rib_radius:.6g} {rib_half:.6g}" '
+         f'pos="{(rib_x0 + rib_x1) / 2:.6g} {rib_y:.6g} 0"\n'
+         f'            quat="0.70710678 0 0.70710678 0" contype="{_RIB_BIT}" density="1100" '
+         'rgba="0.9 0.9 0.85 1"/>')
   return f"""
     <body name="strap_0" pos="{fmt(cfg.strap_start)}" gravcomp="1">
       <joint name="strap_root" type="free" armature="1e-5"/>
-      <geom name="strap_0" type="box" size="{fmt([hl, ht, hw])}" contype="{_STRAP_BIT}" conaffinity="{bimanual.pad_bit(GRASP_ARM)}"
-            solref="0.005 1" density="{cfg.root_density:.6g}" rgba="0.9 0.9 0.85 1"/>
-      <geom name="strap_rib" type="capsule" size="{cfg.rib_radius:.6g} {rib_half:.6g}" pos="{(rib_x0 + rib_x1) / 2:.6g} {rib_y:.6g} 0"
-            quat="0.70710678 0 0.70710678 0" contype="{_RIB_BIT}" density="1100" rgba="0.9 0.9 0.85 1"/>
+      {root}
+      {rib}
       <site name="strap_tip" pos="{hl:.6g} 0 0" size="0.001"/>
       <site name="strap_grasp" pos="{cfg.grasp_offset:.6g} 0 0" size="0.001"/>
       {chain}
@@ -136,7 +147,6 @@ def _head(cfg) -> str:
   wall_r = 0.0015
   wall_y = ht + c + wall_r
   wall_z = hw - 0.0015        # the capsules hold the strap near its edges
-  groove = cfg.rib_radius + 0.0008
   # The pawl spans nearly the strap's width, so that a turned-over strap pushed hard
   # cannot shift along z in the grasp and slip its rib past it.
   pawl_half_z = hw - 0.0005
@@ -154,11 +164,17 @@ def _head(cfg) -> str:
           f'condim="1" class="head"/>')
   # visual housing, no collision: top, bottom and the two sides of the head
   shell_z = hw + 0.004
-  shell = [f'<geom name="head_top" type="box" size="{fmt([length / 2, 0.006, 0.0015])}" pos="{fmt([length / 2, 0, shell_z])}" class="head"/>',
-           f'<geom name="head_bottom" type="box" size="{fmt([length / 2, 0.006, 0.0015])}" pos="{fmt([length / 2, 0, -shell_z])}" class="head"/>',
-           f'<geom name="head_side_teeth" type="box" size="{fmt([length / 2, 0.0015, shell_z])}" pos="{fmt([length / 2, wall_y + 0.003, 0])}" class="head"/>',
-           f'<geom name="head_side_smooth" type="box" size="{fmt([length / 2, 0.0015, shell_z])}" pos="{fmt([length / 2, -wall_y - 0.003, 0])}" class="head"/>',
-           f'<geom name="head_post" type="box" size="0.004 0.004 {cfg.head_pos[2] / 2 - shell_z / 2:.6g}" pos="{fmt([length / 2, 0, -(cfg.head_pos[2] + shell_z) / 2])}" class="head"/>']
+  shell = [f'<geom name="head_top" type="box" size="{fmt([length / 2, 0.006, 0.0015])}" '
+           f'pos="{fmt([length / 2, 0, shell_z])}" class="head"/>',
+           f'<geom name="head_bottom" type="box" size="{fmt([length / 2, 0.006, 0.0015])}" '
+           f'pos="{fmt([length / 2, 0, -shell_z])}" class="head"/>',
+           f'<geom name="head_side_teeth" type="box" size="{fmt([length / 2, 0.0015, shell_z])}" '
+           f'pos="{fmt([length / 2, wall_y + 0.003, 0])}" class="head"/>',
+           f'<geom name="head_side_smooth" type="box" size="{fmt([length / 2, 0.0015, shell_z])}" '
+           f'pos="{fmt([length / 2, -wall_y - 0.003, 0])}" class="head"/>',
+           '<geom name="head_post" type="box" '
+           f'size="0.004 0.004 {cfg.head_pos[2] / 2 - shell_z / 2:.6g}" '
+           f'pos="{fmt([length / 2, 0, -(cfg.head_pos[2] + shell_z) / 2])}" class="head"/>']
   return f"""
     <body name="head" pos="{fmt(cfg.head_pos)}">
       {" ".join(caps)}
@@ -188,7 +204,8 @@ def contact_pair_count(m: mujoco.MjModel) -> int:
       b1, b2 = m.geom_bodyid[g1], m.geom_bodyid[g2]
       if b1 == b2:
         continue
-      if (m.geom_contype[g1] & m.geom_conaffinity[g2]) or (m.geom_contype[g2] & m.geom_conaffinity[g1]):
+      if (m.geom_contype[g1] & m.geom_conaffinity[g2]) or (
+          m.geom_contype[g2] & m.geom_conaffinity[g1]):
         n += 1
   return n
 
