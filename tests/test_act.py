@@ -77,12 +77,14 @@ def trained(batch):
   return {"params": params, "metrics": metrics, "posterior": posterior, "chunk": chunk}
 
 
+@pytest.mark.slow   # the shared ACT train-step compile
 def test_jitted_adamw_steps_lower_the_loss(trained):
   losses = trained["metrics"]["loss"]
   assert np.all(np.isfinite(losses))
   assert losses[-1] < 0.8 * losses[0], losses
 
 
+@pytest.mark.slow   # the shared ACT train-step compile
 def test_per_camera_backbones_and_a_one_layer_decoder(trained):
   params = trained["params"]
   assert {"backbone_top", "backbone_tactile", "feature_proj_top",
@@ -91,6 +93,7 @@ def test_per_camera_backbones_and_a_one_layer_decoder(trained):
   assert all(x.dtype == jnp.float32 for x in jax.tree.leaves(params))
 
 
+@pytest.mark.slow   # the shared ACT train-step compile
 def test_kl_metric_is_the_closed_form_of_the_posterior_and_agrees_with_monte_carlo(trained):
   mu, log_var = trained["posterior"]
   sigma = np.exp(0.5 * log_var.astype(np.float64))
@@ -110,12 +113,14 @@ def test_kl_divergence_by_hand():
   np.testing.assert_allclose(got, [1.306853], rtol=1e-6)
 
 
+@pytest.mark.slow   # the shared ACT train-step compile
 def test_deployed_chunk_needs_no_latent_rng_and_is_finite(trained):
   chunk = trained["chunk"]
   assert chunk.shape == (B, N, A) and chunk.dtype == np.float32
   assert np.all(np.isfinite(chunk))
 
 
+@pytest.mark.slow   # the shared ACT train-step compile
 def test_bf16_computes_in_bf16_with_fp32_params_and_loss(trained, batch):
   config = tiny_config()
   config.compute_dtype = "bfloat16"

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import pytest
 
 from models import byol
 
@@ -56,6 +57,7 @@ def test_log_mixup_exp_formula():
   assert lam.max() < 0.4
 
 
+@pytest.mark.slow
 def test_views_shapes():
   images = jax.random.uniform(jax.random.PRNGKey(3), (4, 24, 32, 1))
   v1, v2 = byol.tactile_views(jax.random.PRNGKey(4), images)
@@ -68,6 +70,7 @@ def test_views_shapes():
   np.testing.assert_allclose(np.asarray(a1).mean(axis=(1, 2, 3)), 0.0, atol=1e-4)
 
 
+@pytest.mark.slow
 def test_default_encoder_gives_2048_features():
   model = byol.from_config(byol.default_config())
   x = jnp.zeros((1, 24, 32, 1))
@@ -76,6 +79,7 @@ def test_default_encoder_gives_2048_features():
   chex.assert_shape(y, (1, 2048))
 
 
+@pytest.mark.slow
 def test_byol_loss_decreases_on_a_tiny_set():
   model = byol.BYOLNetwork(**TINY)
   images = jax.random.uniform(jax.random.PRNGKey(7), (8, 12, 16, 1))
@@ -117,6 +121,7 @@ def _image_dataset(path, episodes=3, t=10):
   manifest.write_manifest(str(path))
 
 
+@pytest.mark.slow
 def test_byol_job_resumes_exactly_and_names_missing_audio(tmp_path):
   import pytest
 

@@ -105,6 +105,7 @@ def _assert_complete(directory, episodes):
   assert windows.load_windows(files, 4, "left")["episode"].max() == episodes - 1
 
 
+@pytest.mark.slow
 def test_an_existing_dataset_is_refused_unless_a_flag_says_what_to_do(tmp_path, capsys,
                                                                      fake_rollout):
   out = str(tmp_path / "d")

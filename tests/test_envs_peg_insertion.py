@@ -88,6 +88,7 @@ def test_forced_blowup_resets_cleanly(jit_reset, jit_step):
   assert float(after.metrics["blowup"]) == 0.0
 
 
+@pytest.mark.slow
 def test_rollout_inserts_a_centred_peg_and_auto_resets():
   env = mjx_tactile.make("PegInsertion", ctrl_dt=0.02, **{
       "randomization.hole_offset_min": 0.0, "randomization.hole_offset_max": 0.0,
@@ -112,6 +113,7 @@ def test_rollout_inserts_a_centred_peg_and_auto_resets():
   assert start - 1e-4 <= depth[0] <= start + 0.002 + 1e-4
 
 
+@pytest.mark.slow
 def test_audio_observation_when_enabled():
   env = mjx_tactile.make("PegInsertion", audio=True, ctrl_dt=0.02)
   assert env.observation_size["audio"] == (44, 64)
@@ -120,6 +122,7 @@ def test_audio_observation_when_enabled():
   chex.assert_tree_all_finite(state.obs["audio"])
 
 
+@pytest.mark.slow
 def test_randomization_stays_in_its_ranges():
   unseen = mjx_tactile.make("PegInsertion", **{
       "randomization.hole_tilt_max": float(np.deg2rad(3.0)),

@@ -5,6 +5,7 @@ import importlib.metadata
 
 import mujoco
 import numpy as np
+import pytest
 from mujoco import mjx
 
 from mjx_tactile import mjx_internals
@@ -18,6 +19,7 @@ def test_pinned_version_is_installed():
   assert importlib.metadata.version("mujoco-mjx") == mjx_internals.PINNED_MJX_VERSION
 
 
+@pytest.mark.slow
 def test_private_fields_match_c_mujoco_on_a_pressed_box():
   m = mujoco.MjModel.from_xml_string(_XML)   # a box 1 mm into a plane
   d = mujoco.MjData(m)

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from train import brax_compat
 
@@ -17,6 +18,7 @@ def test_device_put_replicated_drop_in():
   assert out["w"].sharding.device_set == set(devices)
 
 
+@pytest.mark.slow
 def test_brax_ppo_trains_with_the_shim(tmp_path):
   brax_compat.install()
   from brax import envs
@@ -40,6 +42,7 @@ def test_the_shim_is_still_needed():
   assert out == "False"
 
 
+@pytest.mark.slow
 def test_brax_ppo_runs_on_4_devices_through_the_shim_and_our_auto_reset(cpu_devices_env):
   # brax PPO pmaps over every local device; this is the path `train.residual` takes on a
   # multi-GPU host, here on 4 forced CPU devices in a fresh interpreter
