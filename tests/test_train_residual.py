@@ -111,3 +111,17 @@ def test_run_clears_jax_caches_after_each_trained_variant(tmp_path, monkeypatch)
   assert calls == ["residual_task", "clear", "residual_hybrid", "clear", "ppo", "clear",
                    "evaluate"]
   assert [s["variant"] for s in report["training"]] == ["residual_task", "residual_hybrid", "ppo"]
+
+
+@pytest.mark.parametrize("job,config", [("train.masked_encoder", "configs/masked_encoder.py"),
+                                        ("train.byol", "configs/byol_tactile.py")])
+def test_every_job_cli_prints_a_missing_dataset_as_one_line(tmp_path, job, config):
+  command = [sys.executable, "-m", job, f"--config={config}",
+             f"--config.data_dir={tmp_path / 'none'}", f"--config.workdir={tmp_path / 'run'}"]
+  out = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, timeout=300,
+                       env={**os.environ, "JAX_PLATFORMS": "cpu"})
+  assert out.returncode == 2, out.stderr[-2000:]
+  name = job.split(".")[1]
+  errors = [line for line in out.stderr.splitlines() if line.startswith(f"[{name}] error:")]
+  assert len(errors) == 1 and str(tmp_path / "none") in errors[0]
+  assert "python -m mjx_tactile.demos" in errors[0] and "Traceback" not in out.stderr

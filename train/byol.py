@@ -126,9 +126,13 @@ def main(argv):
   del argv
   from absl import flags
 
-  from train import distributed
+  from train import distributed, user_errors
   distributed.maybe_initialize()
-  train_and_evaluate(flags.FLAGS.config)
+  config = flags.FLAGS.config
+  kept = (f"checkpoints are kept in {config.workdir}; rerun the same command to resume "
+          "exactly")
+  with user_errors.one_line_errors("byol", kept):
+    train_and_evaluate(config)
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ from absl import app
 from ml_collections import config_dict, config_flags
 
 from core import files
-from train import retrieval_evaluation, retrieval_report
+from train import retrieval_evaluation, retrieval_report, user_errors
 
 # allow_override: a process may import two jobs (a test session imports them all); only
 # one of them is ever run, and its definition comes last
@@ -67,7 +67,11 @@ def main(argv):
   del argv
   from absl import logging
   logging.set_verbosity(logging.WARNING)   # orbax logs every checkpoint write at INFO
-  evaluate(_CONFIG.value)
+  config = _CONFIG.value
+  kept = (f"every finished encoder's run directory is kept under {config.workdir}/encoders; "
+          "rerun the same command to resume")
+  with user_errors.one_line_errors("eval_retrieval", kept):
+    evaluate(config)
 
 
 if __name__ == "__main__":

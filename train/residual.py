@@ -32,7 +32,14 @@ from mjx_tactile.datasets import manifest, retarget, windows
 from models import encoder_prior
 from models import masked_trajectory_encoder as mte
 from tasks import residual_insertion as task
-from train import masked_encoder, ppo, residual_evaluation, residual_report, run_directory
+from train import (
+  masked_encoder,
+  ppo,
+  residual_evaluation,
+  residual_report,
+  run_directory,
+  user_errors,
+)
 from train.stage_timer import stage
 
 FIXED_KEYS = ("seed", "env", "task", "prior", "ppo", "demos.embodiment")
@@ -40,7 +47,6 @@ FIXED_KEYS = ("seed", "env", "task", "prior", "ppo", "demos.embodiment")
 _CONFIG = config_flags.DEFINE_config_file("config", "configs/residual.py")
 _RESUME = flags.DEFINE_bool("resume", False,
                             "continue the PPO runs in workdir from their checkpoints")
-_DEBUG = flags.DEFINE_bool("debug", False, "show the traceback of a user error")
 
 
 def check_override_keys(argv: list[str], config: config_dict.ConfigDict) -> None:
@@ -175,17 +181,10 @@ def main(argv):
   from mjx_tactile import compilation_cache
   compilation_cache.enable()   # compiled MJX steps are reused by later runs and by --resume
   cfg = _CONFIG.value
-  try:
+  kept = (f"finished stages and PPO checkpoints are kept in {os.path.abspath(cfg.workdir)}; "
+          "continue with --resume")
+  with user_errors.one_line_errors("residual", kept):
     run(cfg, resume=_RESUME.value)
-  except KeyboardInterrupt:
-    print(f"[residual] interrupted: finished stages and PPO checkpoints are kept in "
-          f"{os.path.abspath(cfg.workdir)}; continue with --resume", file=sys.stderr)
-    sys.exit(130)
-  except (ValueError, OSError) as e:   # bad config values, paths and files: the user's to fix
-    if _DEBUG.value:
-      raise
-    print(f"[residual] error: {e} (--debug shows the traceback)", file=sys.stderr)
-    sys.exit(2)
 
 
 if __name__ == "__main__":
