@@ -62,7 +62,7 @@ def _validate(cfg: config_dict.ConfigDict) -> None:
   if cfg.insert_depth > scene.tip_offset(cfg.scene) - cfg.scene.slot_length:
     raise ValueError("insert_depth must be <= "
                      f"{scene.tip_offset(cfg.scene) - cfg.scene.slot_length} m "
-                     "(the strap's insertable length past the slot), got {cfg.insert_depth}")
+                     f"(the strap's insertable length past the slot), got {cfg.insert_depth}")
 
 
 class ZipTieInsertion(bimanual.BimanualEnv):
