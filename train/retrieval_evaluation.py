@@ -236,8 +236,8 @@ def _byol_config(config, modality: str, data_dir: str) -> config_dict.ConfigDict
 
 
 def _link_database(files: list[str], directory: str) -> str:
-  """A directory of links to the database episodes, so that the BYOL encoders never see
-  the unseen test sequences."""
+  """A directory of links to the database episodes, with their manifest, so that the BYOL
+  encoders never see the unseen test sequences."""
   os.makedirs(directory, exist_ok=True)
   wanted = {os.path.basename(f): os.path.abspath(f) for f in files}
   for name in os.listdir(directory):
@@ -247,6 +247,8 @@ def _link_database(files: list[str], directory: str) -> str:
     link = os.path.join(directory, name)
     if not os.path.lexists(link):
       os.symlink(target, link)
+  # the linked subset is a dataset of its own: BYOL's loader checks its manifest first
+  manifest.write_manifest(directory, [os.path.join(directory, n) for n in sorted(wanted)])
   return directory
 
 
