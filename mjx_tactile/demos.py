@@ -2,6 +2,7 @@
 
   python -m mjx_tactile.demos --env PegInsertion --episodes 300 --embodiment demonstrator \
       --out data/peg
+  python -m mjx_tactile.demos --env ZipTieInsertion --episodes 50 --out data/zip_tie
   python -m mjx_tactile.demos --out data/peg --resume            # finish an interrupted one
   python -m mjx_tactile.demos --out data/peg --append --episodes 100
   python -m mjx_tactile.demos --validate data/peg [--lerobot data/peg_lerobot]
@@ -29,13 +30,13 @@ from core.files import atomic_path, write_json
 from mjx_tactile import embodiment as embodiments
 from mjx_tactile import envs
 from mjx_tactile.datasets import episodes as episode_files
-from mjx_tactile.datasets import lerobot, recording
+from mjx_tactile.datasets import lerobot, sources
 from mjx_tactile.datasets import manifest as manifests
 from mjx_tactile.datasets import replay as replay_lib
-from mjx_tactile.experts import peg_insertion as expert
+from mjx_tactile.experts import bimanual
 
 MODES = ("new", "overwrite", "append", "resume")
-RECORDED_ATTRS = episode_files.REQUIRED_ATTRS + ("episode_index", "hole_pos", "tactile_fps")
+RECORDED_ATTRS = episode_files.REQUIRED_ATTRS + sources.SOURCES["PegInsertion"].attrs
 # what a dataset directory holds besides its episode files (all removed by --overwrite)
 DATASET_FILES = (manifests.MANIFEST, manifests.INDEX, "summary.json", "summary.png",
                  manifests.PLAN)
@@ -74,21 +75,30 @@ def _command(plan: dict, out: str) -> str:
   return " ".join(shlex.quote(w) for w in words + ["--out", out])
 
 
-def declared_shapes(env) -> dict[str, list[int]]:
+def declared_shapes(env, source: sources.Source) -> dict[str, list[int]]:
   """The per-step shape of every episode key, from the env's declared observation and
   action sizes (tactile pads gain the depth channel, see datasets/episodes.py)."""
   sizes = env.observation_size
   taxels = sizes["tactile"][1]
-  shapes = {"observations/qpos": [env.mj_model.nq], "observations/ee_pose": list(sizes["ee_pose"]),
-            "observations/gripper_pose": list(sizes["gripper_pose"]),
-            "observations/ft": list(sizes["ft"]), "action": [env.action_size], "phase": []}
-  for pad in recording.PADS:
+  shapes = {"observations/qpos": list(sizes.get("qpos", (env.mj_model.nq,))),
+            "observations/ee_pose": list(sizes["ee_pose"]), "observations/ft": list(sizes["ft"]),
+            "action": [env.action_size], "phase": []}
+  if "gripper_pose" in sizes:
+    shapes["observations/gripper_pose"] = list(sizes["gripper_pose"])
+  for pad in source.pads:
     shapes[f"observations/tactile/{pad}"] = [taxels, len(episode_files.TACTILE_CHANNELS)]
-    if env.tactile_sensors.grid_index(0).size:
+    if source.has_embodiments and env.tactile_sensors.grid_index(0).size:
       shapes[f"observations/tactile_image/{pad}"] = list(env.tactile_sensors.grid_shapes[0])
+  for camera, (height, width) in sizes.get("images", {}).items():
+    shapes[f"observations/images/{camera}"] = [height, width, 1]
   if "audio" in sizes:
     shapes["observations/audio"] = list(sizes["audio"])
   return shapes
+
+
+def _tactile_layout(env) -> str:
+  scene = env.config.scene
+  return scene.tactile_layout if "tactile_layout" in scene else scene.rig.tactile_layout
 
 
 def dataset_state(out: str) -> str:
@@ -230,17 +240,29 @@ def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int,
   also replays them open loop on the robot embodiment (the embodiment gap)."""
   if mode not in MODES:
     raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-  body = embodiments.get(body_name)
+  source = sources.get(env_name)
+  if source.has_embodiments:
+    body = embodiments.get(body_name or "robot")
+  elif body_name not in (None, bimanual.EMBODIMENT):
+    raise ValueError(f"--embodiment applies to PegInsertion only; {env_name} records its "
+                     f"floating grippers ({bimanual.EMBODIMENT})")
+  else:
+    body = embodiments.Embodiment(bimanual.EMBODIMENT, env_overrides={})
+  if replay and not source.has_embodiments:
+    raise ValueError(f"--replay replays on the robot embodiment, which only PegInsertion has; "
+                     f"drop it for {env_name}")
+  expert = source.expert
   cfg = envs.apply_overrides(expert.default_config(), expert_overrides)
   expert.validate(cfg)   # before the env is built: a bad value fails in a second
   refusal = _refusal(out, dataset_state(out), mode)
   if refusal:            # and before the env is built or `out` touched
     raise OutError(refusal)
   env = envs.make(env_name, **{**body.env_overrides, **overrides})
+  recorded_attrs = episode_files.REQUIRED_ATTRS + source.attrs
   wanted = {"format": manifests.FORMAT, "env": env_name, "episodes": int(episodes),
             "embodiment": body.name, "seed": int(seed), "batch": int(batch),
             "overrides": overrides, "expert_overrides": expert_overrides,
-            "shapes": declared_shapes(env), "required_attrs": list(RECORDED_ATTRS)}
+            "shapes": declared_shapes(env, source), "required_attrs": list(recorded_attrs)}
   plan, missing = _prepare(out, mode, wanted)
   if not missing and os.path.exists(os.path.join(out, manifests.MANIFEST)):
     print(f"[demos] {out} is complete ({plan['episodes']} episodes); nothing to resume",
@@ -250,7 +272,7 @@ def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int,
     print(f"[demos] {plan['episodes'] - len(missing)} of {plan['episodes']} episodes in {out} "
           f"kept; making {len(missing)}", file=sys.stderr)
   steps = env.config.episode_length
-  run = expert.make_run(env, cfg, steps)
+  run = source.make_run(env, cfg, steps)
   config = {"env": env.config.to_dict(), "expert": cfg.to_dict(), "embodiment": body.name}
   t0 = time.perf_counter()
   bar = tqdm(total=len(missing), desc=f"demos ({body.name})", unit="ep", disable=not progress)
@@ -266,7 +288,7 @@ def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int,
       demo = jax.device_get(compiled(keys))
       seconds_in["rollout"] += time.perf_counter() - t
       t = time.perf_counter()
-      recorded = recording.episodes_from_demonstrations(demo, env, body, first, seed, config)
+      recorded = source.record(demo, env, body, first, seed, config)
       for episode, attrs in recorded:
         if attrs["episode_index"] >= first + count:
           break
@@ -282,7 +304,7 @@ def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int,
           f"writing {seconds_in['write']:.1f} s")
   layouts = {p: {"taxels": env.tactile_sensors.num_taxels[i],
                  "grid": list(env.tactile_sensors.grid_shapes[i]),
-                 "layout": env.config.scene.tactile_layout} for i, p in enumerate(recording.PADS)}
+                 "layout": _tactile_layout(env)} for i, p in enumerate(source.pads)}
   index = episode_files.write_index(out, layouts)
   lengths = np.array([e["length"] for e in index["episodes"]])
   successes = np.array([e["success"] for e in index["episodes"]])
@@ -305,32 +327,34 @@ def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int,
     summary["replay_seconds"] = time.perf_counter() - t1
   write_json(os.path.join(out, "summary.json"), summary, indent=2)
   examples = [episode_files.read_episode(p)[0] for p in files[:4]]
-  _plot(examples, os.path.join(out, "summary.png"), env.config.ctrl_dt)
-  manifests.write_manifest(out, files, plan["shapes"], RECORDED_ATTRS, plan["command"])
+  _plot(examples, os.path.join(out, "summary.png"), env.config.ctrl_dt, source)
+  manifests.write_manifest(out, files, plan["shapes"], recorded_attrs, plan["command"])
   return summary
 
 
-def _plot(examples, path, dt):
+def _plot(examples, path, dt, source: sources.Source):
   import matplotlib
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
   fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-  names = expert.PHASE_NAMES
+  names = source.expert.PHASE_NAMES
   for i, ep in enumerate(examples):
     t = np.arange(len(ep["action"])) * dt
-    z = 1e3 * ep["observations/ee_pose"][:, 2]
-    line, = axes[0].plot(t, z, lw=1, label=f"episode {i}")
+    hands = [1e3 * ep["observations/ee_pose"][(slice(None),) + z] for z in source.ee_z]
+    line, = axes[0].plot(t, hands[0], lw=1, label=f"episode {i}")
+    for z in hands[1:]:
+      axes[0].plot(t, z, lw=1, ls="--", color=line.get_color())
     phase = ep["phase"]
     for p in range(1, len(names)):
       start = np.argmax(phase == p) if (phase == p).any() else None
       if start is not None:
         axes[0].axvline(t[start], color=line.get_color(), lw=0.5, ls=":")
-    fn = ep["observations/tactile/left"][:, :, 1]
+    fn = ep[f"observations/tactile/{source.pads[0]}"][:, :, 1]
     axes[1].plot(t, fn.mean(1), color=line.get_color(), lw=1)
-  axes[0].set_ylabel("hand z (mm)")
+  axes[0].set_ylabel("hand z (mm)" + (", dashed: right hand" if len(source.ee_z) > 1 else ""))
   axes[0].set_title("expert trajectories (dotted: phase changes " + " > ".join(names) + ")")
   axes[0].legend(fontsize=7)
-  axes[1].set_ylabel("left pad mean F_n (N)")
+  axes[1].set_ylabel(f"{source.pads[0]} pad mean F_n (N)")
   axes[1].set_xlabel("time (s)")
   fig.tight_layout()
   with atomic_path(path) as tmp:
@@ -369,7 +393,7 @@ def _arguments(args, parser) -> dict:
   if args.append and args.episodes is None:
     parser.error("--append needs --episodes, the number of episodes to add")
   return dict(env_name=given("env", "PegInsertion"), episodes=episodes,
-              body_name=given("embodiment", "robot"), out=args.out, batch=given("batch", 16),
+              body_name=given("embodiment", None), out=args.out, batch=given("batch", 16),
               seed=given("seed", 0), overrides=overrides, expert_overrides=expert_overrides)
 
 
@@ -410,11 +434,11 @@ def _interrupted(args) -> str:
 def main(argv=None) -> int:
   parser = argparse.ArgumentParser(description=__doc__,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
-  parser.add_argument("--env", choices=envs.registered(), help="default PegInsertion")
+  parser.add_argument("--env", choices=sorted(sources.SOURCES), help="default PegInsertion")
   parser.add_argument("--episodes", type=int,
                       help="episodes to record (default 16); with --append, episodes to add")
   parser.add_argument("--embodiment", choices=sorted(embodiments.EMBODIMENTS),
-                      help="default robot")
+                      help="PegInsertion only; default robot")
   parser.add_argument("--out", help="dataset directory to write")
   parser.add_argument("--overwrite", action="store_true",
                       help="replace the dataset in --out")

@@ -495,7 +495,7 @@ def test_foreign_dataset_imports_to_the_documented_keys(tmp_path, capsys):
                               ("observation.environment_state", "next.reward", "next.success")}
   assert summary["dropped"] == ["language"]
   assert summary["placeholders"] == ["/observations/ee_pose", "/observations/ft",
-                                     "/observations/gripper_pose", "/observations/tactile/none",
+                                     "/observations/tactile/none",
                                      "/phase"]
   assert summary["success_known"]   # from next.success
   files = manifest.check_dataset(str(tmp_path / "back"))

@@ -6,6 +6,7 @@ The fast tests replace the jitted expert rollout by synthetic episodes of the en
 shapes, so that they exercise the real generate() bookkeeping without a compile; the kill
 test (slow) runs the real CLI in a subprocess."""
 
+import dataclasses
 import json
 import os
 import random
@@ -19,7 +20,7 @@ import pytest
 
 from mjx_tactile import compilation_cache, demos
 from mjx_tactile.datasets import episodes as ep
-from mjx_tactile.datasets import manifest, retarget, windows
+from mjx_tactile.datasets import manifest, retarget, sources, windows
 
 TINY = ["--set", "episode_length=10", "ctrl_dt=0.1"]
 
@@ -38,10 +39,9 @@ def fake_rollout(monkeypatch):
     def compile(self):
       return lambda keys: None
 
-  monkeypatch.setattr(demos.expert, "make_run", lambda env, cfg, steps: Run())
 
   def episodes(demo, env, body, first, seed, config):
-    shapes = demos.declared_shapes(env)
+    shapes = demos.declared_shapes(env, sources.get("PegInsertion"))
     for index in range(first, first + 64):
       rng = np.random.default_rng([seed, index])
       t = 12 + index % 3
@@ -62,7 +62,9 @@ def fake_rollout(monkeypatch):
                "fps": 10.0, "tactile_fps": 10.0, "hole_pos": [0.004, 0.0, 0.0]}
       yield episode, attrs
 
-  monkeypatch.setattr(demos.recording, "episodes_from_demonstrations", episodes)
+  peg = sources.get("PegInsertion")
+  monkeypatch.setitem(sources.SOURCES, "PegInsertion", dataclasses.replace(
+      peg, make_run=lambda env, cfg, steps: Run(), record=episodes))
   write = ep.write_episode
 
   def write_or_interrupt(path, episode, attrs):

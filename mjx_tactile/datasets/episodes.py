@@ -2,16 +2,22 @@
 
   /observations/qpos              [T, nq]
   /observations/ee_pose           [T, 7]   hand position and quaternion (w, x, y, z)
-  /observations/gripper_pose      [T, 7]
+  /observations/gripper_pose      [T, 7]   (PegInsertion)
   /observations/ft                [T, 6]   wrist force (N) and torque (N m)
   /observations/tactile/<pad>     [T, N, 4] per taxel: depth (m), F_n, F_t1, F_t2 (N)
   /observations/tactile_image/<pad> [T, H, W] uint8 depth image (grid pads only)
   /observations/audio             [T, frames, 64] log-mel (when recorded)
-  /observations/images/<cam>      [T, H, W, 3] uint8 (when recorded)
-  /action                         [T, 6]   delta end-effector pose, env units [-1, 1]
-  /phase                          [T]      expert phase (0 approach, 1 contact, 2 align, 3 insert)
+  /observations/images/<cam>      [T, H, W, C] uint8 (C = 1: depth, 0 at the camera, 255 at
+                                           the env's cameras.max_depth)
+  /action                         [T, A]   env units [-1, 1] (PegInsertion: A = 6, the delta
+                                           end-effector pose; bimanual: A = 14)
+  /phase                          [T]      the expert's phase (its PHASE_NAMES)
   attrs: scene, config (JSON), embodiment, seed, success, fps
-         (recorded by mjx_tactile.demos also: episode_index, hole_pos (JSON [3]), tactile_fps)
+         (recorded by mjx_tactile.demos also: episode_index, and hole_pos (JSON [3]) and
+         tactile_fps for PegInsertion, subtasks (JSON) and flipped for the bimanual envs)
+
+Two-arm envs (ZipTieInsertion, VelcroFastening) add an arm axis: ee_pose [T, 2, 7] and
+ft [T, 2, 6], left arm first; their pads are left_a, left_b, right_a, right_b.
 
 Writes are atomic (a temporary file, then a rename). Reading checks every key, every
 attribute, the per-step shapes, the stream lengths and NaNs, and raises `EpisodeError`
@@ -28,8 +34,7 @@ import numpy as np
 
 from core.files import atomic_path, write_json
 
-REQUIRED = ("observations/qpos", "observations/ee_pose", "observations/gripper_pose",
-            "observations/ft", "action", "phase")
+REQUIRED = ("observations/qpos", "observations/ee_pose", "observations/ft", "action", "phase")
 REQUIRED_ATTRS = ("scene", "config", "embodiment", "seed", "success", "fps")
 TACTILE_CHANNELS = ("depth", "F_n", "F_t1", "F_t2")
 
@@ -58,10 +63,28 @@ def write_episode(path: str, episode: dict[str, Any], attrs: dict[str, Any]) -> 
       f.attrs[key] = json.dumps(value) if isinstance(value, (dict, list)) else value
 
 
-# Per-step shape of every key the layout fixes; None: a width the env declares.
-LAYOUT = {"observations/qpos": (None,), "observations/ee_pose": (7,),
-          "observations/gripper_pose": (7,), "observations/ft": (6,), "action": (6,),
+# Per-step shape of every key the layout fixes; None: a width the env declares; a leading
+# `...`: any leading axes (the arm axis of two-arm envs).
+LAYOUT = {"observations/qpos": (None,), "observations/ee_pose": (..., 7),
+          "observations/gripper_pose": (..., 7), "observations/ft": (..., 6), "action": (None,),
           "phase": ()}
+
+
+_BIMANUAL = {"observations/qpos": (14,), "observations/ee_pose": (2, 7),
+             "observations/ft": (2, 6), "action": (14,)}
+# The widths each scene fixes, checked without a manifest; its keys are required of it.
+SCENE_LAYOUTS = {
+    "PegInsertion": {"observations/ee_pose": (7,), "observations/gripper_pose": (7,),
+                     "observations/ft": (6,), "action": (6,)},
+    "ZipTieInsertion": _BIMANUAL, "VelcroFastening": _BIMANUAL,
+}
+
+
+def _shape_matches(step: tuple, want: tuple) -> bool:
+  if want[:1] == (...,):
+    tail = want[1:]
+    return len(step) >= len(tail) and _shape_matches(step[len(step) - len(tail):], tail)
+  return len(step) == len(want) and all(w is None or w == s for w, s in zip(want, step))
 
 
 def _collect(f: h5py.File) -> dict[str, np.ndarray]:
@@ -123,20 +146,22 @@ def _attr_problem(key: str, value: Any) -> str | None:
 
 
 def _shape_problems(path: str, arrays: dict[str, np.ndarray],
-                    shapes: dict[str, list[int]] | None, unreadable: list[str]) -> list[str]:
-  """Per-step shapes against the layout, and against the env's declared `shapes`; keys
-  already reported in `unreadable` are not reported missing."""
+                    shapes: dict[str, list[int]] | None, unreadable: list[str],
+                    scene: str | None) -> list[str]:
+  """Per-step shapes against the layout (the scene's where it is known), and against the
+  env's declared `shapes`; keys already reported in `unreadable` are not reported missing."""
   problems = []
+  layout = LAYOUT | SCENE_LAYOUTS.get(scene, {})
   for key, value in sorted(arrays.items()):
     step = tuple(value.shape[1:])
-    want = LAYOUT.get(key)
+    want = layout.get(key)
     if key.startswith("observations/tactile/"):
       want = (None, len(TACTILE_CHANNELS))
     if shapes and key in shapes:
       want = tuple(shapes[key])
-    if value.ndim == 0 or (want is not None and (len(step) != len(want) or any(
-        w is not None and w != s for w, s in zip(want, step)))):
-      expected = "[T" + "".join(f", {'*' if w is None else w}" for w in (want or ())) + "]"
+    if value.ndim == 0 or (want is not None and not _shape_matches(step, want)):
+      expected = "[T" + "".join(
+          f", {'...' if w is ... else '*' if w is None else w}" for w in (want or ())) + "]"
       problems.append(f"{path}: /{key} has shape {list(value.shape)}, expected {expected}")
   for key in sorted(set(shapes or ()) - set(arrays)):
     if key not in REQUIRED and not any(p.startswith(f"{path}: /{key} ") for p in unreadable):
@@ -157,7 +182,12 @@ def episode_problems(path: str, shapes: dict[str, list[int]] | None = None,
     arrays, problems = _read_arrays(f, path)
     if problems and not arrays:
       return problems
-    for key in REQUIRED:
+    try:
+      scene = f.attrs.get("scene")
+    except Exception:   # reported below, with the other attributes
+      scene = None
+    scene = scene if isinstance(scene, str) else None
+    for key in REQUIRED + tuple(k for k in SCENE_LAYOUTS.get(scene, {}) if k not in REQUIRED):
       if key not in arrays and not any(p.startswith(f"{path}: /{key} ") for p in problems):
         problems.append(f"{path}: missing key /{key}")
     for key in required_attrs:
@@ -173,7 +203,7 @@ def episode_problems(path: str, shapes: dict[str, list[int]] | None = None,
                         else f"{path}: missing attribute {key!r}")
   if not any(k.startswith("observations/tactile/") for k in arrays):
     problems.append(f"{path}: missing key /observations/tactile/<pad>")
-  problems += _shape_problems(path, arrays, shapes, problems)
+  problems += _shape_problems(path, arrays, shapes, problems, scene)
   lengths = {k: len(v) for k, v in arrays.items() if v.ndim}
   if "action" in lengths:
     t = lengths["action"]

@@ -31,7 +31,7 @@ Episode attributes (every one the episode file has: scene, config, embodiment, s
 fps and, from mjx_tactile.demos, episode_index, hole_pos, tactile_fps) go to meta/episodes'
 JSON string column ATTRS_COLUMN; /observations/audio, when recorded, to observation.audio.
 
-Import (`import_dataset`): our own export (robot_type ROBOT_TYPE) maps back to the keys it
+Import (`import_dataset`): our own export (robot_type in ROBOT_TYPES) maps back to the keys it
 came from by the tables the export uses (VECTORS, TACTILE_SOURCE, AUDIO_SOURCE,
 IMAGE_SOURCES, and info.json's ENVIRONMENT_STATE_SOURCE) and gets its episode attributes back
 from ATTRS_COLUMN, so that retarget.load_robot_rate reads it as it reads the original; a
@@ -58,6 +58,15 @@ from mjx_tactile.datasets import manifest
 
 TASK = "insert the peg into the hole"
 ROBOT_TYPE = "mjx_tactile_floating_hand"
+# the task and robot_type of each scene's export (PegInsertion: TASK, ROBOT_TYPE)
+SCENE_TASKS = {"PegInsertion": TASK,
+               "ZipTieInsertion": "turn the zip tie's teeth to the pawl and insert it",
+               "VelcroFastening": "press the hook strip onto the loop strip"}
+ROBOT_TYPES = {"PegInsertion": ROBOT_TYPE, "ZipTieInsertion": "mjx_tactile_bimanual_grippers",
+               "VelcroFastening": "mjx_tactile_bimanual_grippers"}
+ARMS = ("left", "right")   # the arm axis of two-arm episodes (ee_pose [T, 2, 7], ft [T, 2, 6])
+# info.json key: per-step shapes of the vectors flattened by the export, restored on import
+VECTOR_SHAPES = "mjx_tactile/vector_shapes"
 ENVIRONMENT_STATE = "observation.environment_state"
 
 # LeRobot feature name -> (episode key, names of the vector's entries)
@@ -180,7 +189,9 @@ def _vector_names(arrays: dict, environment_state: str | None) -> dict[str, tupl
   """LeRobot vector feature -> (episode key, entry names)."""
   features = {}
   for name, (key, names) in VECTORS.items():
-    if key != environment_state:
+    if key != environment_state and key in arrays:
+      if names and arrays[key].ndim == 3:   # one row of entries per arm
+        names = [f"{arm}_{n}" for arm in ARMS[:arrays[key].shape[1]] for n in names]
       features[name] = (key, names)
   for key in sorted(arrays):
     if key.startswith(TACTILE_SOURCE[0]) and key != environment_state:
@@ -337,13 +348,14 @@ def _attrs_json(attrs: dict, path: str) -> str:
 
 
 def export(dataset_dir: str, out: str, video: bool | None = None,
-           environment_state: str | None = None, task: str = TASK) -> dict:
+           environment_state: str | None = None, task: str | None = None) -> dict:
   """Write the LeRobot v3.0 export of the complete dataset in `dataset_dir` into `out`;
   returns info.json. `video`: images of MIN_VIDEO_SIDE px and more as mp4 (True), every
   image as PNG (False), or mp4 when PyAV can encode it and PNG otherwise, with a warning
   that says why (None). `environment_state`:
   an episode key (e.g. "observations/tactile/left") exported as
-  `observation.environment_state`."""
+  `observation.environment_state`. `task`: the task string (default: the scene's,
+  SCENE_TASKS)."""
   files = manifest.check_dataset(dataset_dir)
   if video is None or video:
     problem = video_codec_problem()
@@ -370,11 +382,14 @@ def _export(files: list[str], out: str, video: bool, environment_state: str | No
   episode_stats: dict[str, list] = {}
   episode_rows, shapes = [], {}
   fps = vectors = images = None
+  vector_shapes: dict[str, list[int]] = {}
   start = 0
   for episode_index, path in enumerate(files):
     arrays, attrs = episode_files.read_episode(path)
     if fps is None:
       fps = float(attrs["fps"])
+      scene = str(attrs["scene"])
+      task = task or SCENE_TASKS.get(scene, TASK)
       if not fps.is_integer():
         raise episode_files.EpisodeError(f"{path}: fps {fps} is not an integer, as LeRobot "
                                          "datasets (and their videos) need")
@@ -394,6 +409,8 @@ def _export(files: list[str], out: str, video: bool, environment_state: str | No
     t = len(arrays["action"])
     frame = {name: arrays[key].reshape(t, -1).astype(np.float32)
              for name, (key, _) in vectors.items()}
+    vector_shapes = {key: list(arrays[key].shape[1:]) for key, _ in vectors.values()
+                     if arrays[key].ndim == 3 and not key.startswith(TACTILE_SOURCE[0])}
     frame |= {"timestamp": (np.arange(t) / fps).astype(np.float32),
               "frame_index": np.arange(t, dtype=np.int64),
               "episode_index": np.full(t, episode_index, np.int64),
@@ -456,7 +473,8 @@ def _export(files: list[str], out: str, video: bool, environment_state: str | No
   _write_parquet(pa.Table.from_pylist(episode_rows), os.path.join(out, EPISODES_PATH))
   _write_parquet(_tasks_table([task]), os.path.join(out, "meta/tasks.parquet"))
   info = {
-      "codebase_version": "v3.0", "robot_type": ROBOT_TYPE, "total_episodes": len(files),
+      "codebase_version": "v3.0", "robot_type": ROBOT_TYPES.get(scene, ROBOT_TYPE),
+      "total_episodes": len(files),
       "total_frames": start, "total_tasks": 1, "chunks_size": CHUNKS_SIZE,
       "data_files_size_in_mb": DATA_FILES_SIZE_IN_MB,
       "video_files_size_in_mb": VIDEO_FILES_SIZE_IN_MB, "fps": int(fps),
@@ -465,6 +483,8 @@ def _export(files: list[str], out: str, video: bool, environment_state: str | No
   }
   if environment_state is not None:   # so that import_dataset restores it to its own key
     info[ENVIRONMENT_STATE_SOURCE] = environment_state
+  if vector_shapes:
+    info[VECTOR_SHAPES] = vector_shapes
   for name, content in (("info.json", info), ("stats.json", stats)):
     write_json(os.path.join(out, "meta", name), content, indent=2)
   return info
@@ -585,7 +605,7 @@ def _read_tasks(root: str) -> dict[int, str]:
 
 
 def _ours(info: dict) -> bool:
-  return info.get("robot_type") == ROBOT_TYPE
+  return info.get("robot_type") in ROBOT_TYPES.values()
 
 
 def _feature_keys(info: dict) -> dict[str, str]:
@@ -721,7 +741,7 @@ def import_dataset(lerobot_dir: str, out_dir: str, *, overwrite: bool = False) -
   written to summary.json): which feature went to which key, what was kept under
   /observations/extra, which required keys are placeholders, and whether success is known.
 
-  Our own export (robot_type ROBOT_TYPE) maps back to its original keys by the export's
+  Our own export (robot_type in ROBOT_TYPES) maps back to its original keys by the export's
   tables. A dataset from elsewhere: observation.state -> /observations/qpos, action ->
   /action, observation.images.<cam> -> /observations/images/<cam> [T, H, W, 3] uint8, every
   other numeric feature -> /observations/extra/<feature name> (string features are dropped,
@@ -867,11 +887,13 @@ def _import_episode(root: str, info: dict, keys: dict[str, str], tasks: dict[int
       values = values.reshape(t, -1, AUDIO_MELS)
     elif key == "phase":
       values = values.astype(np.int32)
+    elif _ours(info) and key in info.get(VECTOR_SHAPES, {}):
+      values = values.reshape(t, *info[VECTOR_SHAPES][key])
     arrays[key] = values
   placeholders = []
   for key in episode_files.REQUIRED:
     if key not in arrays:
-      width = episode_files.LAYOUT[key]
+      width = [w for w in episode_files.LAYOUT[key] if w is not ...]
       arrays[key] = (np.full(t, UNKNOWN_PHASE, np.int32) if key == "phase" else
                      np.zeros((t, *(0 if w is None else w for w in width)), np.float32))
       placeholders.append(key)

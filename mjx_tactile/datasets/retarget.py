@@ -91,6 +91,10 @@ def load_robot_rate(directory: str, ctrl_dt: float, action_scale: float, robot_n
   episodes, hole, success = [], [], []
   for path in files:
     arrays, attrs = episode_files.read_episode(path)
+    if attrs["scene"] != "PegInsertion":
+      raise episode_files.EpisodeError(
+          f"{path}: a {attrs['scene']} episode; robot-rate demonstrations (tactile memory, "
+          "the residual task) are made from PegInsertion datasets")
     if successful_only and not attrs["success"]:
       continue
     demonstrator = embodiments.get(str(attrs["embodiment"]))

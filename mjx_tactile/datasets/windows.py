@@ -21,7 +21,11 @@ def load_windows(files: list[str], window: int, pad: str) -> dict[str, np.ndarra
   manifest.check_files(files)
   out = {k: [] for k in ("taxels", "action", "ft", "arm", "gripper", "episode")}
   for e, path in enumerate(files):
-    arrays, _ = episode_files.read_episode(path)
+    arrays, attrs = episode_files.read_episode(path)
+    if "observations/gripper_pose" not in arrays:
+      raise episode_files.EpisodeError(
+          f"{path}: a {attrs['scene']} episode has no /observations/gripper_pose; trajectory "
+          "windows are cut from PegInsertion datasets")
     key = f"observations/tactile/{pad}"
     if key not in arrays:
       raise episode_files.EpisodeError(f"{path}: missing key /{key}")

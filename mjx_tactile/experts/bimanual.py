@@ -255,7 +255,7 @@ FLIP_KEYS = {"ZipTieInsertion": "teeth_flipped", "VelcroFastening": "hook_flippe
 
 def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int, task_name: str,
              hold_time: float = 0.25):
-  """A jitted `(keys [B], blind [B] bool or None) -> Demonstrations` running the expert in
+  """A jitted `(keys [B], blind [B] bool = None) -> Demonstrations` running the expert in
   B envs for `steps` steps; `blind` marks the episodes whose expert guesses the face (None:
   `cfg.blind` for all), so that one compiled run serves both. An episode is frozen
   `hold_time` after its last subtask, or at a blow-up."""
@@ -294,24 +294,21 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int, task_name: str,
     return (obs, action, phase, valid, done, done[-1], jnp.sum(valid).astype(jnp.int32),
             expert.face, state.info[flip_key])
 
-  def run(keys, blind):
-    obs, action, phase, valid, done, success, length, face, flipped = jax.vmap(one)(keys, blind)
+  def run(keys, blind=None):
+    if blind is None:
+      blind = jnp.full(keys.shape[:1], bool(cfg.blind))
+    obs, action, phase, valid, done, success, length, face, flipped = jax.vmap(one)(
+        keys, jnp.asarray(blind, bool))
     tm = lambda x: jnp.swapaxes(x, 0, 1)
     return Demonstrations(obs=jax.tree.map(tm, obs), action=tm(action), phase=tm(phase),
                           valid=tm(valid), subtasks=done, success=success, length=length,
                           face=face, flipped=flipped)
 
-  jitted = jax.jit(run)
-
-  def run_batch(keys, blind=None):
-    if blind is None:
-      blind = jnp.full(keys.shape[:1], bool(cfg.blind))
-    return jitted(keys, jnp.asarray(blind, bool))
-
-  return run_batch
+  return jax.jit(run)
 
 
 PADS = ("left_a", "left_b", "right_a", "right_b")
+EMBODIMENT = "floating_grippers"   # what bimanual episodes record as their embodiment
 
 
 def episodes_from_demonstrations(demo: Demonstrations, env: Env, first_index: int, seed: int,
@@ -342,7 +339,8 @@ def episodes_from_demonstrations(demo: Demonstrations, env: Env, first_index: in
         "action": action[:steps, b],
         "phase": phase[:steps, b].astype(np.int32),
     }
-    attrs = {"scene": type(env).__name__, "config": config, "seed": int(seed),
+    attrs = {"scene": type(env).__name__, "config": config, "embodiment": EMBODIMENT,
+             "seed": int(seed),
              "episode_index": int(first_index + b), "success": bool(demo.success[b]),
              "subtasks": dict(zip(env.SUBTASKS, map(bool, np.asarray(demo.subtasks[b])))),
              "flipped": bool(demo.flipped[b]), "fps": float(1.0 / env.config.ctrl_dt)}

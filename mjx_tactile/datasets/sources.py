@@ -1,0 +1,48 @@
+"""Which scripted expert records each env's demonstrations, and how its batched rollouts
+become episode files (used by mjx_tactile.demos)."""
+
+import dataclasses
+import functools
+import types
+from collections.abc import Callable
+
+from mjx_tactile.datasets import recording
+from mjx_tactile.experts import bimanual, peg_insertion
+
+
+@dataclasses.dataclass(frozen=True)
+class Source:
+  expert: types.ModuleType   # default_config(), validate(cfg), PHASE_NAMES, episode_keys()
+  make_run: Callable         # (env, cfg, steps) -> run(keys [B]) -> the expert's Demonstrations
+  record: Callable           # (demo, env, body, first_index, seed, config) -> (episode, attrs)...
+  pads: tuple[str, ...]      # pad names, in the env's tactile order
+  attrs: tuple[str, ...]     # attrs beyond episodes.REQUIRED_ATTRS that every episode carries
+  has_embodiments: bool      # whether --embodiment applies (else bimanual.EMBODIMENT)
+  ee_z: tuple[int, ...]      # index into observations/ee_pose [T, ..., 7] of each hand's z
+
+
+def _bimanual(task_name: str) -> Source:
+  record = lambda demo, env, body, first, seed, config: bimanual.episodes_from_demonstrations(
+      demo, env, first, seed, config)
+  return Source(expert=bimanual,
+                make_run=functools.partial(bimanual.make_run, task_name=task_name),
+                record=record, pads=bimanual.PADS,
+                attrs=("episode_index", "subtasks", "flipped"), has_embodiments=False,
+                ee_z=((0, 2), (1, 2)))
+
+
+SOURCES = {
+    "PegInsertion": Source(
+        expert=peg_insertion, make_run=peg_insertion.make_run,
+        record=recording.episodes_from_demonstrations, pads=recording.PADS,
+        attrs=("episode_index", "hole_pos", "tactile_fps"), has_embodiments=True,
+        ee_z=((2,),)),
+    "ZipTieInsertion": _bimanual("ZipTieInsertion"),
+    "VelcroFastening": _bimanual("VelcroFastening"),
+}
+
+
+def get(env_name: str) -> Source:
+  if env_name not in SOURCES:
+    raise ValueError(f"no scripted expert records {env_name!r}; envs with one: {sorted(SOURCES)}")
+  return SOURCES[env_name]
