@@ -19,37 +19,49 @@ from core.trees import tree_where
 PolicyFn = Callable[[Any, jax.Array], jax.Array]
 
 
-def make_evaluator(reset_fn: Callable, step_fn: Callable, policy_fn: PolicyFn,
+def make_evaluator(reset_fn: Callable, step_fn: Callable, policy_fn: Callable,
                    episode_length: int, ctrl_dt: float, peak: Sequence[str] = ("force",),
                    flags: Sequence[str] = ("safety_stop", "blowup"), record: int = 0,
-                   record_fn: Callable | None = None):
+                   record_fn: Callable | None = None, policy_init: Callable | None = None,
+                   success_key: str = "success"):
   """A jitted `(policy_params, reset_args, keys [E]) -> per-episode metrics [E]`.
 
   `reset_fn(key, reset_args) -> State` starts an episode (`reset_args` is any pytree,
   shared by the episodes: per-episode gains, runtime randomization, ...); `step_fn(state,
-  action) -> State`. Metrics: `success` (the env's `metrics["success"]` was ever > 0 while
-  live) and `time_to_insert` (s to the first success, nan if never), the largest value of
-  each `peak` metric, and whether each `flags` metric was ever > 0. With `record` > 0 it
+  action) -> State`. The policy is `policy_fn(params, obs) -> action`, or, with
+  `policy_init(params) -> policy state` (a pytree per episode: a history, ACT's chunks),
+  `policy_fn(params, obs, policy state) -> (action, policy state)`.
+
+  Metrics: `success` (the env's `metrics[success_key]` was ever > 0 while live) and
+  `time_to_insert` (s to the first success, nan if never), the largest value of each
+  `peak` metric, and whether each `flags` metric was ever > 0. With `record` > 0 it
   also returns `record_fn(state)` stacked over time [record, T, ...] and
   `record_fn(first state)` [record, ...] of the first `record` episodes.
   """
+  if policy_init is None:
+    stateful = lambda params, obs, policy_state: (policy_fn(params, obs), policy_state)
+    start_policy = lambda params: ()
+  else:
+    stateful, start_policy = policy_fn, policy_init
+
   def one(params, reset_args, key):
     state = reset_fn(key, reset_args)
 
     def body(carry, _):
-      state, done, t_success, peaks, flagged = carry
-      nxt = step_fn(state, policy_fn(params, state.obs))
+      (state, policy_state), done, t_success, peaks, flagged = carry
+      action, next_policy_state = stateful(params, state.obs, policy_state)
+      nxt = step_fn(state, action)
       live = ~done
       step = state.info["step_count"] + 1
-      success = live & (nxt.metrics["success"] > 0)
+      success = live & (nxt.metrics[success_key] > 0)
       t_success = jnp.where(success & ~jnp.isfinite(t_success), step * ctrl_dt, t_success)
       peaks = {k: jnp.where(live, jnp.maximum(v, nxt.metrics[k]), v) for k, v in peaks.items()}
       flagged = {k: v | (live & (nxt.metrics[k] > 0)) for k, v in flagged.items()}
       done = done | (nxt.done > 0)
-      keep = tree_where(done & ~live, state, nxt)
-      return (keep, done, t_success, peaks, flagged), (record_fn(keep) if record else None)
+      keep = tree_where(done & ~live, (state, policy_state), (nxt, next_policy_state))
+      return (keep, done, t_success, peaks, flagged), (record_fn(keep[0]) if record else None)
 
-    init = (state, jnp.zeros((), bool), jnp.full((), jnp.nan),
+    init = ((state, start_policy(params)), jnp.zeros((), bool), jnp.full((), jnp.nan),
             {k: jnp.zeros(()) for k in peak}, {k: jnp.zeros((), bool) for k in flags})
     (_, _, t_success, peaks, flagged), recorded = jax.lax.scan(
         body, init, None, length=episode_length)

@@ -76,3 +76,25 @@ def test_episode_metrics_count_only_the_live_steps():
   np.testing.assert_allclose(merged["time_to_insert"], np.full(5, 0.5))   # x = 3 at step 1
   summary = evaluation.summarise(merged)
   assert summary["successes"] == 5 and summary["episodes"] == 5 and summary["safety_stops"] == 0
+
+
+def test_a_stateful_policy_carries_its_state_and_freezes_with_the_episode():
+  """A policy whose action is the step count it has seen (its state), so x after k steps
+  is 1 + 2 + ... + k; the success key is configurable; the state stops at the stop."""
+  reset, step = _counter_env()
+
+  def policy(offset, obs, seen):
+    del obs
+    return seen + 1.0 + offset, seen + 1.0
+
+  run = evaluation.make_evaluator(reset, step, policy, episode_length=4, ctrl_dt=1.0,
+                                  policy_init=lambda offset: jnp.zeros(()),
+                                  success_key="success", record=1,
+                                  record_fn=lambda s: s.obs[0])
+  out, (xs, first) = jax.device_get(run(jnp.float32(0.0), jnp.float32(0.0),
+                                        jax.random.split(jax.random.PRNGKey(0), 1)))
+  # actions 1, 2, 3 (> 2: a stop at step 3, x = 6, kept after): x = 1, 3, 6, 6
+  np.testing.assert_allclose(xs[0], [1.0, 3.0, 6.0, 6.0])
+  assert first[0] == 0.0 and out["safety_stop"][0]
+  np.testing.assert_allclose(out["time_to_insert"], [2.0])      # x = 3 at step 2
+  np.testing.assert_allclose(out["peak_force"], [3.0])
