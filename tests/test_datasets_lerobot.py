@@ -686,3 +686,35 @@ def test_without_the_attrs_column_the_import_falls_back_to_defaults(tmp_path):
   with pytest.raises(lerobot.LeRobotFormatError, match=r"episode 0: column "
                      r"'mjx_tactile/attrs': missing \['config'"):
     lerobot.import_dataset(str(tmp_path / "out"), str(tmp_path / "back2"))
+
+
+def test_a_bimanual_dataset_exports_with_arm_names_and_imports_as_the_original(tmp_path, capsys):
+  """ZipTieInsertion episodes (tests/act_fixtures.py: ee_pose [T, 2, 7], ft [T, 2, 6],
+  four pads, three depth cameras [T, H, W, 1]) export with one entry name per arm and
+  their own task and robot type, and import back to the same keys and shapes."""
+  from tests import act_fixtures
+  src = act_fixtures.write_dataset(str(tmp_path / "zip"), lengths=(5, 7))
+  info = lerobot.export(src, str(tmp_path / "out"), video=False)
+  features = info["features"]
+  assert info["robot_type"] == lerobot.ROBOT_TYPES["ZipTieInsertion"]
+  assert features["observation.state"]["shape"] == [14]
+  assert features["observation.state"]["names"][:2] == ["left_x", "left_y"]
+  assert features["observation.state"]["names"][7] == "right_x"
+  assert features["observation.ft"]["names"][6:8] == ["right_fx", "right_fy"]
+  assert "observation.gripper_pose" not in features
+  assert features["observation.images.top"]["shape"] == [6, 8, 3]
+  tasks = _read(str(tmp_path / "out"), "meta/tasks.parquet").to_pydict()
+  assert tasks["task"] == [lerobot.SCENE_TASKS["ZipTieInsertion"]]
+  lerobot.import_dataset(str(tmp_path / "out"), str(tmp_path / "back"))
+  _validates(str(tmp_path / "back"), capsys)
+  for want_path, got_path in zip(manifest.check_dataset(src),
+                                 manifest.check_dataset(str(tmp_path / "back"))):
+    want, want_attrs = ep.read_episode(want_path)
+    got, got_attrs = ep.read_episode(got_path)
+    for key in ("observations/qpos", "observations/ee_pose", "observations/ft", "action",
+                "observations/tactile/right_b"):
+      assert got[key].shape == want[key].shape, key
+      np.testing.assert_allclose(got[key], want[key], rtol=1e-6, atol=1e-6, err_msg=key)
+    np.testing.assert_array_equal(got["observations/images/left_wrist"][..., 0],
+                                  want["observations/images/left_wrist"][..., 0])
+    assert got_attrs["scene"] == "ZipTieInsertion" and got_attrs["flipped"] == want_attrs["flipped"]

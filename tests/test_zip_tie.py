@@ -10,13 +10,6 @@ import pytest
 import mjx_tactile
 from mjx_tactile.experts import bimanual as expert
 
-# The expert's rollouts have not yet run to completion anywhere (2026-12-22: an 8-minute
-# compile on the loaded 2-core machine, and no device machine could be started), so what
-# they would show is unknown. Remove this skip and run them (`-m slow`) once, on a quiet
-# machine or a device, before trusting them (NOTES.md, issue 53).
-UNVERIFIED = pytest.mark.skip(reason="the bimanual expert's rollout has never been run to "
-                              "completion; see NOTES.md (issue 53)")
-
 TINY = {"cameras.width": 8, "cameras.height": 6, "episode_length": 150}
 STEPS = 150
 # episodes 0-3 feel the face, 4-7 guess it; the seed is one whose draws include both faces
@@ -58,7 +51,6 @@ def test_observation_and_action_layout(env):
 
 
 @pytest.mark.slow
-@UNVERIFIED
 def test_images_and_pads_in_one_batched_step(env, demo):
   T, B = STEPS, len(BLIND)
   chex.assert_shape(demo.obs["tactile"], (T, B, 4, 768, 3))
@@ -70,7 +62,6 @@ def test_images_and_pads_in_one_batched_step(env, demo):
 
 
 @pytest.mark.slow
-@UNVERIFIED
 def test_expert_feels_the_teeth_and_succeeds(demo):
   flipped, face, sub = demo.flipped, demo.face, demo.subtasks
   felt = ~BLIND
@@ -81,7 +72,6 @@ def test_expert_feels_the_teeth_and_succeeds(demo):
 
 
 @pytest.mark.slow
-@UNVERIFIED
 def test_blind_expert_aligns_only_when_its_guess_is_right(demo):
   blind = BLIND
   right = (demo.face > 0) == ~demo.flipped
@@ -93,7 +83,6 @@ def test_blind_expert_aligns_only_when_its_guess_is_right(demo):
 
 
 @pytest.mark.slow
-@UNVERIFIED
 def test_forced_blowup_resets_cleanly(env):
   step = jax.jit(env.step)
   state = jax.jit(env.reset)(jax.random.PRNGKey(1))

@@ -45,7 +45,10 @@ def default_config() -> config_dict.ConfigDict:
       position_noise=0.0005,     # m, std of the expert's estimate of where the strap stands
       approach_height=0.03,      # m above the grasp point
       reach_tolerance=0.0015,    # m, hand within this of its goal ends a move
-      close_time=0.4,            # s with the fingers closing before the texture is read
+      close_time=0.5,            # s with the fingers closing before the texture is read
+      # s over which the gripper command ramps from open to closed: closed at once, the
+      # first pad to arrive drives the light strap into the second and pinches it out
+      close_ramp=0.3,
       contact_force=0.05,        # N, taxel normal force that counts as contact
       insert_speed=0.03,         # m/s
       standoff=0.010,            # m, tip before the slot entrance before inserting
@@ -60,7 +63,7 @@ def validate(cfg: config_dict.ConfigDict) -> None:
   if unknown:
     raise ValueError(f"unknown expert field(s) {sorted(unknown)}; "
                      f"known: {sorted(default_config().keys())}")
-  for name in ("approach_height", "reach_tolerance", "close_time", "contact_force",
+  for name in ("approach_height", "reach_tolerance", "close_time", "close_ramp", "contact_force",
                "insert_speed", "insert_travel"):
     if not cfg[name] > 0:
       raise ValueError(f"expert.{name} must be > 0, got {cfg[name]}")
@@ -210,7 +213,9 @@ def act(obs, expert: ExpertState, cfg, task, grid: np.ndarray, k_n: float, dt: f
       jnp.concatenate([task.finish(cfg, expert, dt), rot(roll)]),
   ])
   goal = goals[phase]
-  grip = jnp.where(phase >= Phase.CLOSE, -1.0, 1.0)
+  ramp_steps = max(int(round(cfg.close_ramp / dt)), 1)
+  closing = 1.0 - 2.0 * jnp.clip((timer + 1) / ramp_steps, 0.0, 1.0)
+  grip = jnp.where(phase > Phase.CLOSE, -1.0, jnp.where(phase == Phase.CLOSE, closing, 1.0))
 
   hand = obs["qpos"][:6]
   reached = jnp.max(jnp.abs(hand[:3] - goal[:3])) < cfg.reach_tolerance

@@ -40,8 +40,11 @@ def default_config() -> config_dict.ConfigDict:
       strap_width=0.010,         # m (Fig. 5: 1 cm)
       strap_thickness=0.0015,    # m
       root_length=0.050,         # m, the rigid tip segment that is grasped and inserted
-      segment_length=0.015,      # m, each trailing segment
-      trailing_segments=9,
+      segment_length=0.030,      # m, each trailing segment
+      # MJX's kinematics cost grows steeply with the depth of the body tree: one mjx.step of
+      # this scene takes 1.5 ms with 4 trailing segments and 34 ms with 9 (XLA CPU,
+      # 2026-12-22, NOTES.md); 4 links of 30 mm keep a 17 cm strap
+      trailing_segments=4,
       strap_start=[-0.02, 0.0, 0.10],   # m, centre of strap_0 at reset (before noise)
       grasp_offset=-0.012,       # m, grasp point along strap_0 from its centre
       # kg/m^3. Denser than nylon (1100) on purpose: MuJoCo's contact stiffness scales
