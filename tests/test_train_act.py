@@ -16,8 +16,8 @@ from configs import act as act_config
 from mjx_tactile.datasets import chunks
 from tasks import bimanual_act
 from tests import act_fixtures
-from train import act_report, supervised
 from train import act as act_job
+from train import act_report, supervised
 
 TINY_MODEL = dict(dim=16, heads=2, ffn_dim=32, chunk_size=4, vae_encoder_layers=1,
                   encoder_layers=1, decoder_layers=1, latent_dim=4)

@@ -32,6 +32,7 @@ from mjx_tactile import cameras, tactile
 from mjx_tactile.scenes import bimanual as rig
 
 CAMERA_NAMES = rig.CAMERAS
+CAMERA_GEOMGROUPS = (True, True, True, False, False, False)
 
 
 def common_config() -> config_dict.ConfigDict:
@@ -124,8 +125,11 @@ class BimanualEnv(Env):
                              for a in rig.ARMS])
     scene_rig = cfg.scene.rig
     self._finger_range = (scene_rig.finger_close, scene_rig.finger_open)
+    # groups 0-2, as mujoco.Renderer shows by default: the taxel plates (group 3, 768
+    # vertices each) are sensor geometry, and casting rays at them was 99% of a CPU step
     self._cameras = {name: cameras.make_camera(m, name, cfg.cameras.width, cfg.cameras.height,
-                                               max_depth=float(cfg.cameras.max_depth))
+                                               max_depth=float(cfg.cameras.max_depth),
+                                               geomgroup=CAMERA_GEOMGROUPS)
                      for name in camera_names(cfg)}
 
   # -- Brax Env interface ------------------------------------------------------------
