@@ -352,7 +352,8 @@ def _plot(examples, path, dt, source: sources.Source):
     fn = ep[f"observations/tactile/{source.pads[0]}"][:, :, 1]
     axes[1].plot(t, fn.mean(1), color=line.get_color(), lw=1)
   axes[0].set_ylabel("hand z (mm)" + (", dashed: right hand" if len(source.ee_z) > 1 else ""))
-  axes[0].set_title("expert trajectories (dotted: phase changes " + " > ".join(names) + ")")
+  axes[0].set_title("expert trajectories (dotted: phase changes " + " > ".join(names) + ")",
+                    fontsize=8)
   axes[0].legend(fontsize=7)
   axes[1].set_ylabel(f"{source.pads[0]} pad mean F_n (N)")
   axes[1].set_xlabel("time (s)")

@@ -94,3 +94,28 @@ def test_forced_blowup_resets_cleanly(env):
   np.testing.assert_allclose(out.pipeline_state.qpos, state.info["init_qpos"], atol=1e-6)
   after = step(out, jnp.zeros(14))
   chex.assert_tree_all_finite(after.pipeline_state.qvel)
+
+
+@pytest.mark.slow
+def test_recorded_episodes_validate_export_and_load_as_act_chunks(env, demo, tmp_path):
+  """The expert's episodes as mjx_tactile.demos records them (datasets/sources.py): every
+  pad and camera, the env's declared shapes, a manifest; --validate, the LeRobot export
+  and train.act's loader accept them."""
+  from mjx_tactile import demos
+  from mjx_tactile.datasets import chunks, lerobot, manifest, sources
+  from mjx_tactile.datasets import episodes as ep
+  source = sources.get("ZipTieInsertion")
+  out = str(tmp_path / "zip")
+  config = {"env": env.config.to_dict(), "expert": expert.default_config().to_dict()}
+  for episode, attrs in source.record(demo, env, None, 0, SEED, config):
+    ep.write_episode(f"{out}/episode_{attrs['episode_index']:05d}.hdf5", episode, attrs)
+  ep.write_index(out, {})
+  shapes = demos.declared_shapes(env, source)
+  assert shapes["observations/images/top"] == [6, 8, 1] and shapes["observations/ft"] == [2, 6]
+  manifest.write_manifest(out, None, shapes, ep.REQUIRED_ATTRS + source.attrs)
+  assert manifest.validate_dataset(out) == []
+  info = lerobot.export(out, str(tmp_path / "lerobot"), video=False)
+  assert info["total_frames"] == int(demo.length.sum())
+  data = chunks.load(out, ("top", "left_wrist", "right_wrist"), "ZipTieInsertion")
+  assert data.num_episodes == len(BLIND) and data.images["top"].shape[1:] == (6, 8, 1)
+  np.testing.assert_array_equal(data.action[:demo.length[0]], demo.action[:demo.length[0], 0])

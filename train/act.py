@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from absl import app
+from absl import app, logging
 from flax import struct
 from ml_collections import config_dict, config_flags
 
@@ -132,6 +132,7 @@ def run_all(config: config_dict.ConfigDict, progress: bool = True) -> str:
 
 def main(argv):
   del argv
+  logging.set_verbosity(logging.WARNING)   # orbax logs every checkpoint write at INFO
   config = _CONFIG.value
   kept = (f"checkpoints are kept in {config.workdir}; rerun the same command to resume "
           "exactly")
