@@ -177,3 +177,28 @@ def test_orderings_are_computed_from_the_intervals():
 def _wilson(k, n):
   from mjx_tactile import evaluation
   return evaluation.wilson_interval(k, n)
+
+
+@pytest.mark.slow
+def test_closed_loop_evaluation_and_report_in_the_recorded_env(tmp_path, dataset):
+  """Two variants, each evaluated in closed loop (the dataset's env: 12 steps, 8x6
+  cameras) twice during training: evaluations.json holds each subtask's count and its
+  Wilson interval, the report its table, the orderings and the plot."""
+  from mjx_tactile import evaluation
+  config = tiny_config(tmp_path, dataset, variants="act,ours", steps=4, eval_every=2,
+                       eval_episodes=3, eval_batch=2, video_episodes=1)
+  path = act_job.run_all(config, progress=False)
+  for name in ("act", "ours"):
+    evaluations = act_report.read_evaluations(os.path.join(config.workdir, name))
+    assert sorted(evaluations) == [2, 4]
+    for summary in evaluations.values():
+      assert summary["episodes"] == 3 and summary["subtasks"] == ["grasp", "align", "insert"]
+      for sub in summary["subtasks"]:
+        k = summary[sub]["successes"]
+        assert summary[sub]["ci95"] == pytest.approx(list(evaluation.wilson_interval(k, 3)))
+    qpos = np.load(os.path.join(config.workdir, name, act_report.VIDEO_QPOS))
+    assert qpos.shape == (1, 12, 27) and np.isfinite(qpos).all()
+  report = open(path).read()
+  assert "| ACT | no | ACT's TE | no |" in report and "| Ours | yes | yes | yes |" in report
+  assert "tactile beats vision-only on Align" in report
+  assert os.path.exists(os.path.join(config.workdir, "report.png"))

@@ -16,6 +16,10 @@ the same command resumes exactly; a finished variant is only re-reported.
 import os
 import time
 
+from train import headless_gl
+
+headless_gl.choose_mujoco_gl()   # before mujoco is imported: the report renders a video
+
 import jax
 import jax.numpy as jnp
 import numpy as np

@@ -155,8 +155,8 @@ def render_video(config, workdir: str, path: str, variant: str) -> str:
   qpos = np.load(qpos_path)
   data = mujoco.MjData(model)
   camera = mujoco.MjvCamera()
-  camera.lookat[:] = [0.0, 0.0, 0.05]
-  camera.distance, camera.azimuth, camera.elevation = 0.45, 90.0, -35.0
+  camera.lookat[:] = [0.02, 0.0, 0.12]
+  camera.distance, camera.azimuth, camera.elevation = 0.32, 120.0, -20.0
   frames = []
   for episode in qpos:
     for q in episode[::config.video.every]:
