@@ -1,0 +1,135 @@
+"""ACT's training and deployment speed (models/act.py) at seed 003's sizes.
+
+  python -m bench.act [--batches 8 32] [--height 480] [--width 640] [--size gpu|cpu]
+      [--envs 1 64 1024] [--steps 20]
+
+Prints the device; per batch size the jitted update's train steps/s and samples/s, its
+FLOPs per step (XLA's cost analysis of the compiled update), the model FLOPs utilisation
+against the card's peak (`--peak-tflops`, default from the device name and the compute
+dtype) and the peak device memory; then the policy's latency per step (chunk prediction
+and the TPE ensemble, jitted) for B envs. Inputs: three cameras and the tactile image,
+synthetic, at `--height` x `--width` (TactileAloha's webcams: 480 x 640).
+"""
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from configs import act as act_config
+from models import act
+
+# dense peak TFLOP/s by device kind and compute dtype (vendor data sheets, SXM parts)
+PEAK_TFLOPS = {"H100": {"bfloat16": 989.0, "float32": 67.0},
+               "H200": {"bfloat16": 989.0, "float32": 67.0}}
+
+
+def _peak(device_kind: str, dtype: str) -> float | None:
+  for name, peaks in PEAK_TFLOPS.items():
+    if name in device_kind:
+      return peaks[dtype]
+  return None
+
+
+def synthetic_batch(config, batch: int, height: int, width: int, rng) -> dict:
+  images = {c: rng.integers(0, 255, (batch, height, width, 4 if c == "tactile" else 1),
+                            dtype=np.uint8) for c in config.cameras}
+  return {"images": {k: jnp.asarray(v) for k, v in images.items()},
+          "state": jnp.asarray(rng.normal(size=(batch, 14)), jnp.float32),
+          "actions": jnp.asarray(rng.normal(size=(batch, config.chunk_size, 14)), jnp.float32),
+          "action_is_pad": jnp.zeros((batch, config.chunk_size), bool)}
+
+
+def bench_train(config, batch: int, height: int, width: int, steps: int) -> dict:
+  data = synthetic_batch(config, batch, height, width, np.random.default_rng(0))
+  params = act.init_params(config, jax.random.PRNGKey(0), data)
+  tx = optax.adamw(1e-5, weight_decay=1e-4)
+  opt_state = tx.init(params)
+
+  def update(params, opt_state, data, rng):
+    (loss, _), grads = jax.value_and_grad(act.act_loss, has_aux=True)(params, data, rng, config)
+    updates, opt_state = tx.update(grads, opt_state, params)
+    return optax.apply_updates(params, updates), opt_state, loss
+
+  t = time.perf_counter()
+  compiled = jax.jit(update, donate_argnums=(0, 1)).lower(
+      params, opt_state, data, jax.random.PRNGKey(1)).compile()
+  compile_s = time.perf_counter() - t
+  cost = compiled.cost_analysis()
+  cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+  flops = float(cost.get("flops", float("nan"))) if cost else float("nan")
+  params, opt_state, loss = compiled(params, opt_state, data, jax.random.PRNGKey(1))
+  jax.block_until_ready(loss)
+  t = time.perf_counter()
+  for i in range(steps):
+    params, opt_state, loss = compiled(params, opt_state, data, jax.random.PRNGKey(i))
+  jax.block_until_ready(loss)
+  rate = steps / (time.perf_counter() - t)
+  stats = jax.devices()[0].memory_stats() or {}
+  return {"steps_per_s": rate, "samples_per_s": rate * batch, "flops": flops,
+          "compile_s": compile_s, "peak_bytes": stats.get("peak_bytes_in_use")}
+
+
+def bench_policy(config, params, envs: int, height: int, width: int, repeats: int) -> float:
+  """Seconds per policy step (chunk + ensemble) for `envs` envs."""
+  data = synthetic_batch(config, envs, height, width, np.random.default_rng(1))
+  ensembler = act.make_ensembler(config)
+
+  @jax.jit
+  def step(state, images, joints):
+    chunk = act.predict_chunk(params, images, joints, config)
+    return ensembler.step(state, chunk)
+
+  state = ensembler.init(envs, config.action_dim)
+  state, action = step(state, data["images"], data["state"])
+  jax.block_until_ready(action)
+  t = time.perf_counter()
+  for _ in range(repeats):
+    state, action = step(state, data["images"], data["state"])
+  jax.block_until_ready(action)
+  return (time.perf_counter() - t) / repeats
+
+
+def main(argv=None):
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--size", default="gpu", choices=["cpu", "gpu"],
+                      help="configs/act.py's model sizes (gpu: the seed's)")
+  parser.add_argument("--batches", type=int, nargs="+", default=[8, 32])
+  parser.add_argument("--height", type=int, default=480)
+  parser.add_argument("--width", type=int, default=640)
+  parser.add_argument("--envs", type=int, nargs="+", default=[1, 64, 1024])
+  parser.add_argument("--policy-height", type=int, default=24,
+                      help="camera height in the envs (the env default 32 x 24)")
+  parser.add_argument("--policy-width", type=int, default=32)
+  parser.add_argument("--steps", type=int, default=20)
+  parser.add_argument("--peak-tflops", type=float, default=None)
+  args = parser.parse_args(argv)
+  config = act_config.get_config(args.size).model
+  config.cameras = ("top", "left_wrist", "right_wrist", "tactile")
+  config.chunk_weighting, config.ensemble.kind = "edl", "tpe"
+  device = jax.devices()[0]
+  peak = args.peak_tflops or _peak(device.device_kind, config.compute_dtype)
+  print(f"device: {device.device_kind} ({device.platform}); ACT d={config.dim}, chunk "
+        f"{config.chunk_size}, {config.compute_dtype}, 3 cameras + tactile at "
+        f"{args.height}x{args.width}; peak {peak or 'unknown'} TFLOP/s", flush=True)
+  for batch in args.batches:
+    r = bench_train(config, batch, args.height, args.width, args.steps)
+    mfu = (r["flops"] * r["steps_per_s"] / (peak * 1e12)) if peak else float("nan")
+    memory = f"{r['peak_bytes'] / 2**30:.1f} GiB" if r["peak_bytes"] else "n/a"
+    print(f"train batch {batch}: {r['steps_per_s']:.2f} steps/s, {r['samples_per_s']:.1f} "
+          f"samples/s, {r['flops'] / 1e12:.2f} TFLOP/step, MFU {100 * mfu:.1f}%, peak memory "
+          f"{memory} (compile {r['compile_s']:.0f} s)", flush=True)
+  params = act.init_params(config, jax.random.PRNGKey(0), synthetic_batch(
+      config, 1, args.policy_height, args.policy_width, np.random.default_rng(0)))
+  for envs in args.envs:
+    seconds = bench_policy(config, params, envs, args.policy_height, args.policy_width,
+                           args.steps)
+    print(f"policy B={envs} at {args.policy_height}x{args.policy_width}: "
+          f"{1e3 * seconds:.2f} ms per step", flush=True)
+
+
+if __name__ == "__main__":
+  main()
