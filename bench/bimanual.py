@@ -29,7 +29,8 @@ def _device() -> str:
 
 
 def mjx_steps_per_second(env, batch: int, steps: int) -> tuple[float, float]:
-  """(env steps/s, compile s) of `steps` batched env steps in one jitted scan."""
+  """(env steps/s, compile s) of `steps` batched env steps in one jitted scan, the best
+  of three timings."""
   reset = jax.jit(jax.vmap(env.reset))
   states = reset(jax.random.split(jax.random.PRNGKey(0), batch))
   action = jnp.zeros((batch, env.action_size))
@@ -44,9 +45,12 @@ def mjx_steps_per_second(env, batch: int, steps: int) -> tuple[float, float]:
   out = jax.block_until_ready(run(states))
   compile_s = time.perf_counter() - t
   out = jax.block_until_ready(run(out))   # mjx.step's weak-typed time recompiles once
-  t = time.perf_counter()
-  jax.block_until_ready(run(out))
-  return batch * steps / (time.perf_counter() - t), compile_s
+  best = float("inf")
+  for _ in range(3):   # the best of three: one short timing on a shared CPU is noisy
+    t = time.perf_counter()
+    out = jax.block_until_ready(run(out))
+    best = min(best, time.perf_counter() - t)
+  return batch * steps / best, compile_s
 
 
 def _c_worker(args) -> tuple[int, float]:

@@ -136,38 +136,18 @@ def _validation_curve(workdir: str) -> tuple[list[int], list[float]]:
 def render_video(config, workdir: str, path: str, variant: str) -> str:
   """An animated GIF of the evaluation episodes recorded in `workdir`, or why there is
   none."""
-  from train import headless_gl
-  headless_gl.choose_mujoco_gl()
-  if headless_gl.rendering_disabled():
-    return (f"no video: rendering is disabled here (MUJOCO_GL={os.environ['MUJOCO_GL']}; set "
-            "MUJOCO_GL=egl where libEGL is installed)")
+  from train import gif
+  if gif.disabled():
+    return gif.disabled()
   qpos_path = os.path.join(workdir, VIDEO_QPOS)
   if not os.path.exists(qpos_path):
     return "no video: no evaluation episodes were recorded (video_episodes = 0)"
-  try:
-    import mujoco
-    from PIL import Image
-    env = chunks.recorded_env(config.data_dir, config.task)
-    model = env.mj_model
-    renderer = mujoco.Renderer(model, config.video.height, config.video.width)
-  except Exception as e:  # noqa: BLE001 -- any GL failure means "no video here"
-    return f"no video: rendering is unavailable here ({type(e).__name__}: {e})"
+  env = chunks.recorded_env(config.data_dir, config.task)
   qpos = np.load(qpos_path)
-  data = mujoco.MjData(model)
-  camera = mujoco.MjvCamera()
-  camera.lookat[:] = [0.02, 0.0, 0.12]
-  camera.distance, camera.azimuth, camera.elevation = 0.32, 120.0, -20.0
-  frames = []
-  for episode in qpos:
-    for q in episode[::config.video.every]:
-      data.qpos[:] = q
-      mujoco.mj_forward(model, data)
-      renderer.update_scene(data, camera)
-      frames.append(Image.fromarray(renderer.render()))
-  renderer.close()
-  duration = int(1000 * env.config.ctrl_dt * config.video.every)
-  frames[0].save(path, save_all=True, append_images=frames[1:], duration=duration, loop=0)
-  return f"video: {os.path.basename(path)}, {len(qpos)} evaluation episodes of {variant}"
+  why_not = gif.render_gif(env.mj_model, qpos, path, (config.video.height, config.video.width),
+                           ([0.02, 0.0, 0.12], 0.32, 120.0, -20.0), config.video.every,
+                           env.config.ctrl_dt)
+  return why_not or f"video: {os.path.basename(path)}, {len(qpos)} evaluation episodes of {variant}"
 
 
 def write_report(config: config_dict.ConfigDict, results: dict[str, dict]) -> str:

@@ -69,40 +69,22 @@ def plot_conditions(results: list, path: str) -> None:
 
 def render_video(video: dict, path: str, cfg) -> str:
   """An animated GIF of the recorded episodes, or the reason there is none."""
-  from train import headless_gl
-  headless_gl.choose_mujoco_gl()
-  if headless_gl.rendering_disabled():
-    return ("no video: rendering is disabled here (MUJOCO_GL="
-            f"{os.environ['MUJOCO_GL']}; set MUJOCO_GL=egl where libEGL is installed)")
-  try:
-    import mujoco
-    from PIL import Image
-
-    from mjx_tactile import envs
-    base = envs.make("PegInsertion", **video["overrides"])
-    model = base.mj_model
-    renderer = mujoco.Renderer(model, cfg.video.height, cfg.video.width)
-  except Exception as e:  # noqa: BLE001 -- any GL failure means "no video here"
-    return f"no video: rendering is unavailable here ({type(e).__name__}: {e})"
-  data = mujoco.MjData(model)
-  camera = mujoco.MjvCamera()
-  camera.lookat[:] = [0.0, 0.0, 0.02]
-  camera.distance, camera.azimuth, camera.elevation = 0.25, 135.0, -25.0
+  from mjx_tactile import envs
+  from train import gif
+  if gif.disabled():
+    return gif.disabled()
   qpos, mocap_pos, mocap_quat = video["traj"]
-  frames = []
-  for e in range(qpos.shape[0]):
+
+  def place_hole(data, e):
     data.mocap_pos[:] = mocap_pos[e]
     data.mocap_quat[:] = mocap_quat[e]
-    for t in range(0, qpos.shape[1], cfg.video.every):
-      data.qpos[:] = qpos[e, t]
-      mujoco.mj_forward(model, data)
-      renderer.update_scene(data, camera)
-      frames.append(Image.fromarray(renderer.render()))
-  renderer.close()
-  duration = int(1000 * cfg.env.ctrl_dt * cfg.video.every)
-  frames[0].save(path, save_all=True, append_images=frames[1:], duration=duration, loop=0)
-  return (f"video: {os.path.basename(path)}, {qpos.shape[0]} episodes of {video['variant']} "
-          f"({video['condition']})")
+
+  model = envs.make("PegInsertion", **video["overrides"]).mj_model
+  why_not = gif.render_gif(model, qpos, path, (cfg.video.height, cfg.video.width),
+                           ([0.0, 0.0, 0.02], 0.25, 135.0, -25.0), cfg.video.every,
+                           cfg.env.ctrl_dt, before_episode=place_hole)
+  return why_not or (f"video: {os.path.basename(path)}, {qpos.shape[0]} episodes of "
+                     f"{video['variant']} ({video['condition']})")
 
 
 def _fmt_rate(r: dict) -> str:
