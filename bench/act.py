@@ -120,7 +120,7 @@ def main(argv=None):
     mfu = (r["flops"] * r["steps_per_s"] / (peak * 1e12)) if peak else float("nan")
     memory = f"{r['peak_bytes'] / 2**30:.1f} GiB" if r["peak_bytes"] else "n/a"
     print(f"train batch {batch}: {r['steps_per_s']:.2f} steps/s, {r['samples_per_s']:.1f} "
-          f"samples/s, {r['flops'] / 1e12:.2f} TFLOP/step, MFU {100 * mfu:.1f}%, peak memory "
+          f"samples/s, {r['flops'] / 1e9:.1f} GFLOP/step, MFU {100 * mfu:.1f}%, peak memory "
           f"{memory} (compile {r['compile_s']:.0f} s)", flush=True)
   params = act.init_params(config, jax.random.PRNGKey(0), synthetic_batch(
       config, 1, args.policy_height, args.policy_width, np.random.default_rng(0)))
