@@ -200,6 +200,10 @@ def test_a_corrupt_episode_is_regenerated_on_resume_not_kept(tmp_path, capsys, f
     (["--set", "scene.solver_iterations=0"], 2, "scene.solver_iterations must be an integer >= 1"),
     (["--set", "ctrl_dt"], 2, "--set expects key=value, got 'ctrl_dt'"),
     (["--expert", "contact_speed=0"], 2, "expert.contact_speed must be > 0"),
+    (["--env", "ZipTieInsertion", "--embodiment", "demonstrator"], 2,
+     "--embodiment applies to PegInsertion only; ZipTieInsertion records its floating"),
+    (["--env", "VelcroFastening", "--replay"], 2,
+     "--replay replays on the robot embodiment, which only PegInsertion has"),
 ])
 def test_user_errors_are_one_line_without_traceback(tmp_path, capsys, fake_rollout, args, code,
                                                     message):
