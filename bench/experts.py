@@ -10,14 +10,13 @@ and, for the failures, the phase each ended in.
 
 import argparse
 import collections
-import json
 import time
 
 import jax
 import numpy as np
 
 import mjx_tactile
-from mjx_tactile import evaluation
+from mjx_tactile import demos, evaluation
 from mjx_tactile.experts import bimanual as expert
 
 
@@ -35,14 +34,7 @@ def main(argv=None):
   parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                       help="env overrides, e.g. cameras.enabled=false")
   args = parser.parse_args(argv)
-  overrides = {}
-  for pair in args.set:
-    key, value = pair.split("=", 1)
-    try:
-      overrides[key] = json.loads(value)
-    except ValueError:
-      overrides[key] = value
-  env = mjx_tactile.make(args.env, **overrides)
+  env = mjx_tactile.make(args.env, **demos.parse_set(args.set))
   steps = env.config.episode_length
   run = expert.make_run(env, expert.default_config(), steps, args.env)
   print(f"device: {jax.devices()[0].device_kind} ({jax.devices()[0].platform}); {args.env}, "

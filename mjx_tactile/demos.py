@@ -48,7 +48,8 @@ class OutError(ValueError):
   """`--out` cannot be used as asked; the message says which flag would."""
 
 
-def _parse_set(pairs, flag="--set"):
+def parse_set(pairs, flag="--set"):
+  """{key: value} of KEY=VALUE flags, each value JSON where it parses (a string else)."""
   out = {}
   for pair in pairs:
     if "=" not in pair:
@@ -87,7 +88,7 @@ def declared_shapes(env, source: sources.Source) -> dict[str, list[int]]:
     shapes["observations/gripper_pose"] = list(sizes["gripper_pose"])
   for pad in source.pads:
     shapes[f"observations/tactile/{pad}"] = [taxels, len(episode_files.TACTILE_CHANNELS)]
-    if source.has_embodiments and env.tactile_sensors.grid_index(0).size:
+    if source.tactile_images and env.tactile_sensors.grid_index(0).size:
       shapes[f"observations/tactile_image/{pad}"] = list(env.tactile_sensors.grid_shapes[0])
   for camera, (height, width) in sizes.get("images", {}).items():
     shapes[f"observations/images/{camera}"] = [height, width, 1]
@@ -386,8 +387,8 @@ def _arguments(args, parser) -> dict:
   plan = plan or {}
   given = lambda name, default: getattr(args, name) if getattr(args, name) is not None else (
       plan.get(name, default))
-  overrides = _parse_set(args.set) if args.set is not None else plan.get("overrides", {})
-  expert_overrides = (_parse_set(args.expert, "--expert") if args.expert is not None
+  overrides = parse_set(args.set) if args.set is not None else plan.get("overrides", {})
+  expert_overrides = (parse_set(args.expert, "--expert") if args.expert is not None
                       else plan.get("expert_overrides", {}))
   episodes = args.episodes if args.episodes is not None else (
       16 if not args.append and not args.resume else plan.get("episodes", 16))

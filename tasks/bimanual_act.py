@@ -184,8 +184,7 @@ def evaluate(evaluator, params, episodes: int, batch: int, seed: int):
   is padded). The episodes are the same for every call with the same `seed`, so that
   variants and training steps are compared on the same draws."""
   keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
-  padded = -episodes % batch
-  keys = jnp.concatenate([keys, keys[:padded]]) if padded else keys
+  keys = keys[np.arange(episodes + -episodes % batch) % episodes]
   outs, recorded = [], None
   for i in range(0, len(keys), batch):
     result = jax.device_get(evaluator(params, keys[i:i + batch]))

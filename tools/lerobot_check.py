@@ -8,7 +8,7 @@ Run with the Python of a venv that has lerobot (0.4.4) and no mjx_tactile, on tw
   HF_HUB_OFFLINE=1 /tmp/lerobot-venv/bin/python tools/lerobot_check.py \
       /tmp/peg_lerobot /tmp/other_lerobot --work /tmp/lerobot_check
 
-It opens each export offline, indexes it, reads ds[0]["task"], runs a DataLoader epoch
+It opens each export offline, indexes it, reads ds[0]["task"], reads every frame
 with delta_timestamps (ACT's action chunk), aggregates the two exports, deletes an
 episode, and trains ACT for 2 steps on CPU with `lerobot-train`; one line per check, and
 exit status 1 when any failed. It also says whether meta/episodes' mjx_tactile/attrs column
@@ -18,6 +18,7 @@ delete_episodes rebuilds the rows from its own columns).
 """
 
 import argparse
+import importlib.metadata
 import json
 import os
 import shutil
@@ -51,7 +52,6 @@ def main() -> int:
   os.environ.setdefault("HF_HUB_OFFLINE", "1")
   os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
   import lerobot
-  import torch
   from lerobot.datasets import aggregate, dataset_tools
   from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
@@ -59,7 +59,7 @@ def main() -> int:
   shutil.rmtree(work, ignore_errors=True)
   work.mkdir(parents=True)
   a, b = (Path(p).resolve() for p in args.exports)
-  print(f"lerobot {lerobot.__version__}, torch {torch.__version__}, "
+  print(f"lerobot {lerobot.__version__}, torch {importlib.metadata.version('torch')}, "
         f"python {sys.version.split()[0]}")
   results = []
   attrs_column = "mjx_tactile/attrs"   # mjx_tactile.datasets.lerobot.ATTRS_COLUMN
@@ -83,16 +83,18 @@ def main() -> int:
     return (f"{len(ds)} frames, {meta.total_episodes} episodes, camera keys {meta.camera_keys}, "
             f"task {ds[0]['task']!r}, item shapes {shapes}")
 
-  def dataloader_epoch():
+  def chunked_epoch():
+    # every frame as a DataLoader would fetch it (its collation is torch's, not LeRobot's);
+    # this file imports no torch: the project is JAX-only, torch is lerobot's own dependency
     fps = LeRobotDatasetMetadata("local/a", root=a).fps
     ds = LeRobotDataset("local/a", root=a, video_backend=args.video_backend,
                         delta_timestamps={"action": [i / fps for i in range(10)]})
-    loader = torch.utils.data.DataLoader(ds, batch_size=4, shuffle=True, num_workers=0)
-    batches = list(loader)
-    batch = batches[0]
-    pads = int(sum(b["action_is_pad"].sum() for b in batches))
-    return (f"{len(batches)} batches, action {tuple(batch['action'].shape)}, "
-            f"action_is_pad {tuple(batch['action_is_pad'].shape)} ({pads} padded)")
+    items = [ds[i] for i in range(len(ds))]
+    shapes = {tuple(item["action"].shape) for item in items}
+    assert shapes == {(10, items[0]["action"].shape[-1])}, shapes
+    pads = int(sum(int(item["action_is_pad"].sum()) for item in items))
+    return (f"{len(items)} frames, action {shapes.pop()}, "
+            f"action_is_pad {tuple(items[0]['action_is_pad'].shape)} ({pads} padded)")
 
   def aggregate_two():
     aggregate.aggregate_datasets(["local/a", "local/b"], "local/ab", roots=[a, b],
@@ -142,7 +144,7 @@ def main() -> int:
     return f"exit 0: {' '.join(command)}" + (f"; last log: {steps[-1].strip()}" if steps else "")
 
   for name, function in (("open offline, index, ds[0]['task']", open_and_index),
-                         ("DataLoader epoch with delta_timestamps", dataloader_epoch),
+                         ("every frame with delta_timestamps", chunked_epoch),
                          ("aggregate_datasets over the two exports", aggregate_two),
                          ("delete_episodes([0])", delete_one),
                          ("lerobot-train --policy.type=act, 2 steps on CPU", train_act)):

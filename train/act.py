@@ -35,7 +35,9 @@ from train import act_report, supervised, user_errors
 
 FIXED_KEYS = ("task", "data_dir", "variant", "model", "tactile_max_depth", "learning_rate",
               "weight_decay", "batch_size", "validation_episodes", "seed")
-_CONFIG = config_flags.DEFINE_config_file("config", "configs/act.py", "the job's config")
+# allow_override, as train.eval_retrieval's: a test session imports several jobs
+_CONFIG = config_flags.DEFINE_config_file("config", "configs/act.py", "the job's config",
+                                          allow_override=True)
 
 
 @struct.dataclass
@@ -124,9 +126,6 @@ def run_all(config: config_dict.ConfigDict, progress: bool = True) -> str:
   names = [v.strip() for v in config.variants.split(",") if v.strip()] or [config.variant]
   for name in names:
     bimanual_act.variant(name)          # every name checked before any training
-  if not os.path.isdir(config.data_dir):
-    raise FileNotFoundError(f"no dataset at {config.data_dir}; record one with: "
-                            f"{chunks.demos_command(config.task, config.data_dir)}")
   results = {}
   for name in names:
     workdir = config.workdir if len(names) == 1 else os.path.join(config.workdir, name)

@@ -25,6 +25,11 @@ SEED_TABLE_II = {"ours": (90, 90, 35), "ours_act_te": (80, 75, 15), "wo_edl": (8
                  "wo_tpe": (70, 60, 10), "wo_tac": (65, 25, 5), "edl_tpe": (90, 40, 15)}
 
 
+def seed_numbers(task: str) -> dict[str, tuple]:
+  """Seed 003's success % per subtask of each variant it reports for `task`."""
+  return {**SEED_TABLE_I.get(task, {}), **(SEED_TABLE_II if task == "ZipTieInsertion" else {})}
+
+
 def read_evaluations(workdir: str) -> dict[int, dict]:
   """{training step: summary} of the evaluations already in `workdir` (none: {})."""
   path = os.path.join(workdir, EVALUATIONS)
@@ -93,8 +98,7 @@ def _plot(config, final: dict[str, dict], subtasks, path: str, curves: dict) -> 
   if not names:
     bars.set_axis_off()
   width = 0.8 / max(len(subtasks), 1)
-  seed = {**SEED_TABLE_II, **SEED_TABLE_I.get(config.task, {})} if (
-      config.task == "ZipTieInsertion") else SEED_TABLE_I.get(config.task, {})
+  seed = seed_numbers(config.task)
   for j, subtask in enumerate(subtasks):
     x = np.arange(len(names)) + (j - (len(subtasks) - 1) / 2) * width
     rate = np.array([100 * final[n][subtask]["rate"] for n in names])
@@ -168,9 +172,7 @@ def write_report(config: config_dict.ConfigDict, results: dict[str, dict]) -> st
   shown = "ours" if "ours" in results else next(iter(results))
   video = render_video(config, workdirs[shown], os.path.join(config.workdir, "episodes.gif"),
                        bimanual_act.VARIANTS[shown].label)
-  seed = {**SEED_TABLE_I.get(config.task, {})}
-  if config.task == "ZipTieInsertion":
-    seed.update(SEED_TABLE_II)
+  seed = seed_numbers(config.task)
   header = " | ".join(f"{s.capitalize()} (ours) | {s.capitalize()} (seed)" for s in subtasks)
   lines = [f"# ACT variants in {config.task} (seed 003, Tables I and II)", "",
            f"Closed-loop success (%) with 95% Wilson intervals over "

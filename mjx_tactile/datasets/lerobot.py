@@ -381,8 +381,7 @@ def _export(files: list[str], out: str, video: bool, environment_state: str | No
   columns: dict[str, list] = {}
   episode_stats: dict[str, list] = {}
   episode_rows, shapes = [], {}
-  fps = vectors = images = None
-  vector_shapes: dict[str, list[int]] = {}
+  fps = vectors = images = vector_shapes = None
   start = 0
   for episode_index, path in enumerate(files):
     arrays, attrs = episode_files.read_episode(path)
@@ -398,6 +397,8 @@ def _export(files: list[str], out: str, video: bool, environment_state: str | No
             f"{path}: no key /{environment_state} for environment_state; it has "
             + ", ".join(f"/{k}" for k in sorted(arrays)))
       vectors, images = _vector_names(arrays, environment_state), _image_names(arrays)
+      vector_shapes = {key: list(arrays[key].shape[1:]) for key, _ in vectors.values()
+                       if arrays[key].ndim == 3 and not key.startswith(TACTILE_SOURCE[0])}
     if float(attrs["fps"]) != fps:
       raise episode_files.EpisodeError(f"{path}: fps {attrs['fps']} differs from {fps}")
     missing = [k for k, _ in vectors.values() if k not in arrays]
@@ -409,8 +410,6 @@ def _export(files: list[str], out: str, video: bool, environment_state: str | No
     t = len(arrays["action"])
     frame = {name: arrays[key].reshape(t, -1).astype(np.float32)
              for name, (key, _) in vectors.items()}
-    vector_shapes = {key: list(arrays[key].shape[1:]) for key, _ in vectors.values()
-                     if arrays[key].ndim == 3 and not key.startswith(TACTILE_SOURCE[0])}
     frame |= {"timestamp": (np.arange(t) / fps).astype(np.float32),
               "frame_index": np.arange(t, dtype=np.int64),
               "episode_index": np.full(t, episode_index, np.int64),

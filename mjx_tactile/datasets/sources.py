@@ -18,6 +18,7 @@ class Source:
   pads: tuple[str, ...]      # pad names, in the env's tactile order
   attrs: tuple[str, ...]     # attrs beyond episodes.REQUIRED_ATTRS that every episode carries
   has_embodiments: bool      # whether --embodiment applies (else bimanual.EMBODIMENT)
+  tactile_images: bool       # whether `record` writes observations/tactile_image/<pad>
   ee_z: tuple[int, ...]      # index into observations/ee_pose [T, ..., 7] of each hand's z
 
 
@@ -28,6 +29,7 @@ def _bimanual(task_name: str) -> Source:
                 make_run=functools.partial(bimanual.make_run, task_name=task_name),
                 record=record, pads=bimanual.PADS,
                 attrs=("episode_index", "subtasks", "flipped"), has_embodiments=False,
+                tactile_images=False,
                 ee_z=((0, 2), (1, 2)))
 
 
@@ -36,6 +38,7 @@ SOURCES = {
         expert=peg_insertion, make_run=peg_insertion.make_run,
         record=recording.episodes_from_demonstrations, pads=recording.PADS,
         attrs=("episode_index", "hole_pos", "tactile_fps"), has_embodiments=True,
+        tactile_images=True,
         ee_z=((2,),)),
     "ZipTieInsertion": _bimanual("ZipTieInsertion"),
     "VelcroFastening": _bimanual("VelcroFastening"),
