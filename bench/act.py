@@ -4,7 +4,7 @@
       [--envs 1 64 1024] [--steps 20]
 
 Prints the device; per batch size the jitted update's train steps/s and samples/s, its
-FLOPs per step (XLA's cost analysis of the compiled update), the model FLOPs utilisation
+FLOPs per step (XLA's cost analysis of the update lowered for CPU), the model FLOPs utilisation
 against the card's peak (`--peak-tflops`, default from the device name and the compute
 dtype) and the peak device memory; then the policy's latency per step (chunk prediction
 and the TPE ensemble, jitted) for B envs. Inputs: three cameras and the tactile image,
@@ -34,8 +34,10 @@ def _peak(device_kind: str, dtype: str) -> float | None:
   return None
 
 
-def synthetic_batch(config, batch: int, height: int, width: int, rng) -> dict:
-  images = {c: rng.integers(0, 255, (batch, height, width, 4 if c == "tactile" else 1),
+def synthetic_batch(config, batch: int, height: int, width: int, rng,
+                    camera_channels: int = 1) -> dict:
+  images = {c: rng.integers(0, 255, (batch, height, width,
+                                     4 if c == "tactile" else camera_channels),
                             dtype=np.uint8) for c in config.cameras}
   return {"images": {k: jnp.asarray(v) for k, v in images.items()},
           "state": jnp.asarray(rng.normal(size=(batch, 14)), jnp.float32),
@@ -43,8 +45,9 @@ def synthetic_batch(config, batch: int, height: int, width: int, rng) -> dict:
           "action_is_pad": jnp.zeros((batch, config.chunk_size), bool)}
 
 
-def bench_train(config, batch: int, height: int, width: int, steps: int) -> dict:
-  data = synthetic_batch(config, batch, height, width, np.random.default_rng(0))
+def bench_train(config, batch: int, height: int, width: int, steps: int,
+                camera_channels: int = 1) -> dict:
+  data = synthetic_batch(config, batch, height, width, np.random.default_rng(0), camera_channels)
   params = act.init_params(config, jax.random.PRNGKey(0), data)
   tx = optax.adamw(1e-5, weight_decay=1e-4)
   opt_state = tx.init(params)
@@ -55,11 +58,14 @@ def bench_train(config, batch: int, height: int, width: int, steps: int) -> dict
     return optax.apply_updates(params, updates), opt_state, loss
 
   t = time.perf_counter()
-  compiled = jax.jit(update, donate_argnums=(0, 1)).lower(
-      params, opt_state, data, jax.random.PRNGKey(1)).compile()
+  lowered = jax.jit(update, donate_argnums=(0, 1)).lower(
+      params, opt_state, data, jax.random.PRNGKey(1))
+  compiled = lowered.compile()
   compile_s = time.perf_counter() - t
-  cost = compiled.cost_analysis()
-  cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+  # Counted on the program lowered for CPU: the GPU's, compiled or lowered, leaves out or
+  # does not count the cuDNN convolutions.
+  cost = jax.jit(update).trace(params, opt_state, data, jax.random.PRNGKey(1)).lower(
+      lowering_platforms=("cpu",)).cost_analysis()
   flops = float(cost.get("flops", float("nan"))) if cost else float("nan")
   params, opt_state, loss = compiled(params, opt_state, data, jax.random.PRNGKey(1))
   jax.block_until_ready(loss)
@@ -106,6 +112,8 @@ def main(argv=None):
   parser.add_argument("--policy-width", type=int, default=32)
   parser.add_argument("--steps", type=int, default=20)
   parser.add_argument("--peak-tflops", type=float, default=None)
+  parser.add_argument("--camera-channels", type=int, default=1,
+                      help="1: the envs' depth images; 3: RGB, as bench.act_lerobot")
   args = parser.parse_args(argv)
   config = act_config.get_config(args.size).model
   config.cameras = ("top", "left_wrist", "right_wrist", "tactile")
@@ -114,9 +122,10 @@ def main(argv=None):
   peak = args.peak_tflops or _peak(device.device_kind, config.compute_dtype)
   print(f"device: {device.device_kind} ({device.platform}); ACT d={config.dim}, chunk "
         f"{config.chunk_size}, {config.compute_dtype}, 3 cameras + tactile at "
-        f"{args.height}x{args.width}; peak {peak or 'unknown'} TFLOP/s", flush=True)
+        f"{args.height}x{args.width}, {args.camera_channels}-channel cameras; peak "
+        f"{peak or 'unknown'} TFLOP/s", flush=True)
   for batch in args.batches:
-    r = bench_train(config, batch, args.height, args.width, args.steps)
+    r = bench_train(config, batch, args.height, args.width, args.steps, args.camera_channels)
     mfu = (r["flops"] * r["steps_per_s"] / (peak * 1e12)) if peak else float("nan")
     memory = f"{r['peak_bytes'] / 2**30:.1f} GiB" if r["peak_bytes"] else "n/a"
     print(f"train batch {batch}: {r['steps_per_s']:.2f} steps/s, {r['samples_per_s']:.1f} "

@@ -87,8 +87,17 @@ def c_steps_per_second(env_name: str, overrides: dict, envs: int, steps: int) ->
   procs = os.cpu_count() or 1
   per = max(envs // procs, 1)
   ctx = multiprocessing.get_context("spawn")
-  with ctx.Pool(procs) as pool:
-    results = pool.map(_c_worker, [(env_name, overrides, per, steps)] * procs)
+  # The workers build the env, whose mjx.put_model would otherwise open the GPU in every one.
+  platforms = os.environ.get("JAX_PLATFORMS")
+  os.environ["JAX_PLATFORMS"] = "cpu"
+  try:
+    with ctx.Pool(procs) as pool:
+      results = pool.map(_c_worker, [(env_name, overrides, per, steps)] * procs)
+  finally:
+    if platforms is None:
+      os.environ.pop("JAX_PLATFORMS")
+    else:
+      os.environ["JAX_PLATFORMS"] = platforms
   done = sum(n for n, _ in results)
   return done / max(s for _, s in results), procs
 
