@@ -316,3 +316,18 @@ def marker_displacement(shear: jax.Array, contact: jax.Array, iterations: int) -
 
   field, _ = jax.lax.scan(sweep, field, None, length=iterations)
   return field
+
+
+def elastic_shear(shear: jax.Array, reading: TaxelReading, dt: float, normal_stiffness: float,
+                  shear_stiffness: float, friction: float) -> jax.Array:
+  """[S, N, 2] per-taxel elastic shear force after `dt` s of the slip in `reading`, N.
+
+  A brush model of a skin that sticks to the object (uSkin's magnets measure the skin's
+  deformation, seed 002): while a taxel touches, its shear grows by k_s v_t dt and is
+  capped at the friction limit mu F_n (then it slides); out of contact it relaxes to 0.
+  Unlike `penalty_forces`' viscous F_t = k_t v_t, it keeps a steady press's shear.
+  """
+  normal = normal_stiffness * reading.depth
+  limit = friction * normal[..., None]
+  grown = jnp.clip(shear + shear_stiffness * dt * reading.slip, -limit, limit)
+  return jnp.where(reading.depth[..., None] > 0, grown, 0.0)

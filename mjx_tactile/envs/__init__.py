@@ -5,12 +5,19 @@ from typing import Any, Callable
 from ml_collections import config_dict
 
 from core import dotted
-from mjx_tactile.envs import peg_insertion, velcro_fastening, zip_tie_insertion
+from mjx_tactile.envs import (
+  exploratory_insertion,
+  peg_insertion,
+  velcro_fastening,
+  zip_tie_insertion,
+)
 
 _ENVS: dict[str, tuple[type, Callable[[], config_dict.ConfigDict]]] = {
     "PegInsertion": (peg_insertion.PegInsertion, peg_insertion.default_config),
     "ZipTieInsertion": (zip_tie_insertion.ZipTieInsertion, zip_tie_insertion.default_config),
     "VelcroFastening": (velcro_fastening.VelcroFastening, velcro_fastening.default_config),
+    "ExploratoryInsertion": (exploratory_insertion.ExploratoryInsertion,
+                             exploratory_insertion.default_config),
 }
 
 

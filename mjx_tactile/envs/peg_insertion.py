@@ -115,10 +115,12 @@ def _quat_axis_angle(axis: jax.Array, angle: jax.Array) -> jax.Array:
 
 class PegInsertion(Env):
   """Brax-compatible env: `reset(rng) -> State`, `step(state, action) -> State`."""
+  default_config = staticmethod(default_config)
+  validate_config = staticmethod(_validate)   # subclasses with other fields replace both
 
   def __init__(self, config: config_dict.ConfigDict | None = None):
-    self._config = config if config is not None else default_config()
-    _validate(self._config)
+    self._config = config if config is not None else self.default_config()
+    self.validate_config(self._config)
     cfg = self._config
     self._mj_model = scene.load(cfg.scene)
     self._mjx_model = mjx.put_model(self._mj_model)
@@ -201,7 +203,7 @@ class PegInsertion(Env):
     evaluation conditions of the same scene."""
     r = self.randomization_values(randomization)
     k_dir, k_mag, k_tilt_axis, k_tilt, k_grasp = jax.random.split(rng, 5)
-    angle = jax.random.uniform(k_dir, (), minval=0.0, maxval=2 * jnp.pi)
+    angle = self._offset_direction(k_dir)
     magnitude = jax.random.uniform(k_mag, (), minval=r["hole_offset_min"],
                                    maxval=r["hole_offset_max"])
     hole_pos = jnp.stack([magnitude * jnp.cos(angle), magnitude * jnp.sin(angle), 0.0])
@@ -231,6 +233,10 @@ class PegInsertion(Env):
                "blowup": jnp.zeros(())}
     return State(pipeline_state=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
                  metrics=metrics, info=info)
+
+  def _offset_direction(self, rng: jax.Array) -> jax.Array:
+    """[] rad, direction of the hole's offset from under the peg."""
+    return jax.random.uniform(rng, (), minval=0.0, maxval=2 * jnp.pi)
 
   def randomization_values(self, overrides: dict | None = None) -> dict:
     """The config's RUNTIME_RANDOMIZATION values as a dict, with `overrides` (a subset of

@@ -49,6 +49,9 @@ def default_config() -> config_dict.ConfigDict:
       grasp_squeeze=3e-4,        # m, nominal pad penetration into the handle per side
       handle_half_height=0.012,  # m
       start_height=0.010,        # m, peg tip above the hole surface at the home pose
+      peg_taper=1.0,             # tip width / top width of the shaft (< 1: a tapering pen)
+      shaft_density=7800.0,      # kg/m^3 of the shaft
+      shaft_solref_timeconst=0.005,  # s, the shaft's contact stiffness (larger: softer walls)
       timestep=0.002,            # s
       solver_iterations=4,
       solver_ls_iterations=8,
@@ -73,6 +76,14 @@ def validate(cfg: config_dict.ConfigDict) -> None:
   if not 0.005 <= cfg.hole_depth < cfg.peg_length:
     raise ValueError(f"hole_depth must be in [0.005, peg_length={cfg.peg_length}) m, "
                      f"got {cfg.hole_depth}")
+  if not 0.3 <= cfg.peg_taper <= 1.0:
+    raise ValueError(f"peg_taper must be in [0.3, 1.0] (tip width / top width), got "
+                     f"{cfg.peg_taper}")
+  if not 100.0 <= cfg.shaft_density <= 1e5:
+    raise ValueError(f"shaft_density must be in [100, 1e5] kg/m^3, got {cfg.shaft_density}")
+  if not 2 * cfg.timestep <= cfg.shaft_solref_timeconst <= 0.1:
+    raise ValueError(f"shaft_solref_timeconst must be in [2 timestep = {2 * cfg.timestep:g}, "
+                     f"0.1] s, got {cfg.shaft_solref_timeconst}")
   if not 6 <= cfg.round_segments <= 16:
     raise ValueError(f"round_segments must be in [6, 16] (meshes of <= 32 vertices), "
                      f"got {cfg.round_segments}")
@@ -151,9 +162,11 @@ def _wall_geoms(hole: np.ndarray, cfg) -> str:
   return "\n      ".join(geoms)
 
 
-def _prism_vertices(outline: np.ndarray, z_top: float, z_bottom: float) -> str:
+def _prism_vertices(outline: np.ndarray, z_top: float, z_bottom: float,
+                    taper: float = 1.0) -> str:
+  """Vertices of a prism (a frustum when `taper` < 1: the bottom outline scaled by it)."""
   top = np.concatenate([outline, np.full((len(outline), 1), z_top)], 1)
-  bottom = np.concatenate([outline, np.full((len(outline), 1), z_bottom)], 1)
+  bottom = np.concatenate([taper * outline, np.full((len(outline), 1), z_bottom)], 1)
   return _fmt(np.concatenate([top, bottom]))
 
 
@@ -207,14 +220,14 @@ def build_xml(cfg: config_dict.ConfigDict) -> str:
   pad_y = handle[1] - cfg.grasp_squeeze + cfg.pad_half_thickness
   hz = cfg.handle_half_height
 
-  if cfg.peg_shape == "cube":
+  if cfg.peg_shape == "cube" and cfg.peg_taper == 1.0:
     shaft_asset = ""
     shaft = ('<geom name="peg_shaft" type="box" '
              f'size="{_fmt([peg[0, 0], peg[0, 0], cfg.peg_length / 2])}" '
              f'pos="0 0 {-hz - cfg.peg_length / 2:.6g}" class="shaft"/>')
   else:
     shaft_asset = ('<mesh name="peg_shaft" '
-                   f'vertex="{_prism_vertices(peg, -hz, -hz - cfg.peg_length)}"/>')
+                   f'vertex="{_prism_vertices(peg, -hz, -hz - cfg.peg_length, cfg.peg_taper)}"/>')
     shaft = '<geom name="peg_shaft" type="mesh" mesh="peg_shaft" class="shaft"/>'
 
   half_w, half_h = layout.half_extent
@@ -240,8 +253,9 @@ def build_xml(cfg: config_dict.ConfigDict) -> str:
 
   hole_default = (f'<geom conaffinity="{_HOLE_BIT}" solref="0.005 1" solimp="0.95 0.99 0.001" '
                   'rgba="0.55 0.55 0.6 1"/>')
-  shaft_default = (f'<geom contype="{_HOLE_BIT}" solref="0.005 1" solimp="0.95 0.99 0.001" '
-                   'density="7800" rgba="0.8 0.7 0.3 1"/>')
+  shaft_default = (f'<geom contype="{_HOLE_BIT}" solref="{cfg.shaft_solref_timeconst:.6g} 1" '
+                   f'solimp="0.95 0.99 0.001" density="{cfg.shaft_density:.6g}" '
+                   'rgba="0.8 0.7 0.3 1"/>')
   pad_default = (f'<geom contype="{_PAD_BIT}" friction="{cfg.pad_friction:.6g} 0.005 0.0001" '
                  'solref="0.005 1" rgba="0.2 0.2 0.25 1"/>')
   palm = (f'<geom name="palm" type="box" size="0.02 {pad_y + cfg.pad_half_thickness:.6g} 0.005" '
