@@ -33,7 +33,6 @@ from mjx_tactile.datasets import episodes as episode_files
 from mjx_tactile.datasets import lerobot, sources
 from mjx_tactile.datasets import manifest as manifests
 from mjx_tactile.datasets import replay as replay_lib
-from mjx_tactile.experts import bimanual
 
 MODES = ("new", "overwrite", "append", "resume")
 RECORDED_ATTRS = episode_files.REQUIRED_ATTRS + sources.SOURCES["PegInsertion"].attrs
@@ -244,11 +243,11 @@ def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int,
   source = sources.get(env_name)
   if source.has_embodiments:
     body = embodiments.get(body_name or "robot")
-  elif body_name not in (None, bimanual.EMBODIMENT):
+  elif body_name not in (None, source.expert.EMBODIMENT):
     raise ValueError(f"--embodiment applies to PegInsertion only; {env_name} records its "
-                     f"floating grippers ({bimanual.EMBODIMENT})")
+                     f"floating grippers ({source.expert.EMBODIMENT})")
   else:
-    body = embodiments.Embodiment(bimanual.EMBODIMENT, env_overrides={})
+    body = embodiments.Embodiment(source.expert.EMBODIMENT, env_overrides={})
   if replay and not source.has_embodiments:
     raise ValueError(f"--replay replays on the robot embodiment, which only PegInsertion has; "
                      f"drop it for {env_name}")

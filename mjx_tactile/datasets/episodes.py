@@ -77,6 +77,8 @@ SCENE_LAYOUTS = {
     "PegInsertion": {"observations/ee_pose": (7,), "observations/gripper_pose": (7,),
                      "observations/ft": (6,), "action": (6,)},
     "ZipTieInsertion": _BIMANUAL, "VelcroFastening": _BIMANUAL,
+    "ExploratoryInsertion": {"observations/ee_pose": (7,), "observations/gripper_pose": (7,),
+                             "observations/ft": (6,), "action": (6,)},
 }
 
 

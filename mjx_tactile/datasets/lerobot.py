@@ -61,9 +61,11 @@ ROBOT_TYPE = "mjx_tactile_floating_hand"
 # the task and robot_type of each scene's export (PegInsertion: TASK, ROBOT_TYPE)
 SCENE_TASKS = {"PegInsertion": TASK,
                "ZipTieInsertion": "turn the zip tie's teeth to the pawl and insert it",
-               "VelcroFastening": "press the hook strip onto the loop strip"}
+               "VelcroFastening": "press the hook strip onto the loop strip",
+               "ExploratoryInsertion": "press and tilt the object on the hole's edge"}
 ROBOT_TYPES = {"PegInsertion": ROBOT_TYPE, "ZipTieInsertion": "mjx_tactile_bimanual_grippers",
-               "VelcroFastening": "mjx_tactile_bimanual_grippers"}
+               "VelcroFastening": "mjx_tactile_bimanual_grippers",
+               "ExploratoryInsertion": ROBOT_TYPE}
 ARMS = ("left", "right")   # the arm axis of two-arm episodes (ee_pose [T, 2, 7], ft [T, 2, 6])
 # info.json key: per-step shapes of the vectors flattened by the export, restored on import
 VECTOR_SHAPES = "mjx_tactile/vector_shapes"

@@ -7,17 +7,18 @@ import types
 from collections.abc import Callable
 
 from mjx_tactile.datasets import recording
-from mjx_tactile.experts import bimanual, peg_insertion
+from mjx_tactile.experts import bimanual, exploratory, peg_insertion
 
 
 @dataclasses.dataclass(frozen=True)
 class Source:
-  expert: types.ModuleType   # default_config(), validate(cfg), PHASE_NAMES, episode_keys()
+  expert: types.ModuleType   # default_config(), validate(cfg), PHASE_NAMES, episode_keys(),
+                             # EMBODIMENT where has_embodiments is False
   make_run: Callable         # (env, cfg, steps) -> run(keys [B]) -> the expert's Demonstrations
   record: Callable           # (demo, env, body, first_index, seed, config) -> (episode, attrs)...
   pads: tuple[str, ...]      # pad names, in the env's tactile order
   attrs: tuple[str, ...]     # attrs beyond episodes.REQUIRED_ATTRS that every episode carries
-  has_embodiments: bool      # whether --embodiment applies (else bimanual.EMBODIMENT)
+  has_embodiments: bool      # whether --embodiment applies (else the expert's EMBODIMENT)
   tactile_images: bool       # whether `record` writes observations/tactile_image/<pad>
   ee_z: tuple[int, ...]      # index into observations/ee_pose [T, ..., 7] of each hand's z
 
@@ -42,6 +43,14 @@ SOURCES = {
         ee_z=((2,),)),
     "ZipTieInsertion": _bimanual("ZipTieInsertion"),
     "VelcroFastening": _bimanual("VelcroFastening"),
+    "ExploratoryInsertion": Source(
+        expert=exploratory, make_run=exploratory.make_run,
+        record=lambda demo, env, body, first, seed, config: (
+            exploratory.episodes_from_demonstrations(demo, env, first, seed, config)),
+        pads=exploratory.PADS,
+        attrs=("episode_index", "label_mm", "direction", "shape", "motion", "collision_step",
+               "baseline_step", "slipped", "sample_steps", "sensor_range", "taxel_grid"),
+        has_embodiments=False, tactile_images=False, ee_z=((2,),)),
 }
 
 

@@ -277,3 +277,43 @@ def sample_window(tactile: np.ndarray, baseline_step: int, collision_step: int, 
   pixels = window[:, :, grid]                                 # [T, pads, H, W, 3]
   t, pads, h, w, c = pixels.shape
   return np.transpose(pixels, (0, 2, 3, 1, 4)).reshape(t, h, w, pads * c).astype(np.float32)
+
+
+EMBODIMENT = "floating_hand"   # what exploratory episodes record as their embodiment
+PADS = ("left", "right")
+
+
+def episodes_from_demonstrations(demo: Demonstrations, env: Env, first_index: int, seed: int,
+                                 config: dict):
+  """Yield (episode arrays, attrs) per env of a batch, in the layout of
+  mjx_tactile.datasets.episodes: `observations/tactile/<pad>` [T, N, 4] (depth, F_n, F_t1,
+  F_t2), qpos, ee_pose and gripper_pose [T, 7], ft [T, 6], `action` [T, 6], `phase` [T];
+  attrs carry what makes the sample (collision_step, baseline_step, sample_steps,
+  sensor_range, taxel_grid [H, W] taxel ids) and its label (label_mm, direction, shape, motion)."""
+  arrays = {k: np.asarray(v) for k, v in demo.obs.items()}
+  action, phase = np.asarray(demo.action), np.asarray(demo.phase)
+  forces = arrays["tactile"]                                   # [T, B, 2, N, 3]
+  pads = np.concatenate([forces[..., :1] / env.config.tactile.normal_stiffness, forces], -1)
+  expert = config["expert"]
+  grid = env.tactile_sensors.grid_index(0).tolist()
+  for b in range(action.shape[1]):
+    steps = int(demo.length[b])
+    episode = {
+        "observations/qpos": arrays["qpos"][:steps, b],
+        "observations/ee_pose": arrays["ee_pose"][:steps, b],
+        "observations/gripper_pose": arrays["gripper_pose"][:steps, b],
+        "observations/ft": arrays["ft"][:steps, b],
+        "observations/tactile": {p: pads[:steps, b, i] for i, p in enumerate(PADS)},
+        "action": action[:steps, b],
+        "phase": phase[:steps, b].astype(np.int32),
+    }
+    attrs = {"scene": type(env).__name__, "config": config, "embodiment": EMBODIMENT,
+             "seed": int(seed), "episode_index": int(first_index + b),
+             "success": bool(demo.success[b]), "fps": float(1.0 / env.config.ctrl_dt),
+             "label_mm": np.asarray(demo.label[b], np.float64).tolist(),
+             "direction": int(demo.direction[b]), "shape": env.config.scene.peg_shape,
+             "motion": expert["motion"], "collision_step": int(demo.collision_step[b]),
+             "baseline_step": int(demo.baseline_step[b]), "slipped": bool(demo.slipped[b]),
+             "sample_steps": int(expert["sample_steps"]),
+             "sensor_range": [float(v) for v in expert["sensor_range"]], "taxel_grid": grid}
+    yield episode, attrs
