@@ -1,0 +1,163 @@
+"""ExploratoryInsertion (seed 002): offsets, elastic shear, the exploratory motion, samples."""
+
+import json
+import math
+import os
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjx_tactile
+from mjx_tactile import demos, tactile
+from mjx_tactile.datasets import exploration
+from mjx_tactile.experts import exploratory
+
+TINY_ENV = {"scene.start_height": 0.003, "episode_length": 73}
+TINY_MOTION = {"sample_steps": 40, "press_max_steps": 10, "tilt_steps": 30, "settle_steps": 3,
+               "approach_depth": 0.006}
+
+
+@pytest.fixture(scope="module")
+def env():
+  return mjx_tactile.make("ExploratoryInsertion", **TINY_ENV)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+  """Two press-and-tilt episodes of the cube, recorded through the dataset generator."""
+  out = str(tmp_path_factory.mktemp("exploratory"))
+  summaries = exploration.generate(out, 2, ["press_tilt"], ["cube"], 2, 0, TINY_ENV,
+                                   TINY_MOTION, progress=False)
+  return out, summaries
+
+
+def test_offsets_lie_on_36_directions_between_3_and_10_mm(env):
+  states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 64))
+  hole = np.asarray(states.info["hole_pos"])
+  angle = np.degrees(np.arctan2(hole[:, 1], hole[:, 0])) % 360
+  np.testing.assert_allclose(angle / 10 - np.round(angle / 10), 0, atol=1e-3)
+  radius = np.linalg.norm(hole[:, :2], axis=1)
+  assert radius.min() >= 0.003 - 1e-7 and radius.max() <= 0.010 + 1e-7
+  np.testing.assert_array_equal(np.asarray(states.info["direction"]),
+                                np.round(angle / 10).astype(int) % 36)
+  np.testing.assert_allclose(np.asarray(states.info["label"]), -1e3 * hole[:, :2], rtol=1e-6)
+  assert len(set(np.round(angle).astype(int))) > 20   # many of the 36 directions drawn
+
+
+def test_elastic_shear_grows_caps_and_relaxes_by_hand():
+  depth = jnp.array([[1e-4, 1e-4, 0.0]])                 # [S=1, N=3]
+  slip = jnp.array([[[0.01, -0.02], [1.0, 0.0], [0.5, 0.5]]])
+  reading = tactile.TaxelReading(depth=depth, slip=slip)
+  k_n, k_s, mu, dt = 2e4, 2e3, 0.5, 0.002
+  shear = tactile.elastic_shear(jnp.zeros((1, 3, 2)), reading, dt, k_n, k_s, mu)
+  # taxel 0: k_s v dt = (0.04, -0.08) N; taxel 1: 4 N capped at mu k_n d = 1 N; taxel 2: none
+  np.testing.assert_allclose(np.asarray(shear[0]), [[0.04, -0.08], [1.0, 0.0], [0.0, 0.0]],
+                             rtol=1e-6)
+  again = tactile.elastic_shear(shear, reading, dt, k_n, k_s, mu)
+  np.testing.assert_allclose(np.asarray(again[0, 0]), [0.08, -0.16], rtol=1e-6)
+
+
+def test_sample_window_subtracts_the_baseline_and_scales_by_hand():
+  rng = np.random.default_rng(0)
+  tactile_steps = rng.normal(size=(12, 2, 24, 3)).astype(np.float32) * 10
+  grid = np.arange(24).reshape(4, 6)
+  x = exploratory.sample_window(tactile_steps, 1, 4, 5, grid, (40.0, 8.0))
+  assert x.shape == (5, 4, 6, 6)
+  for t, h, w, pad, axis in [(0, 0, 0, 0, 0), (4, 3, 5, 1, 2), (2, 1, 3, 1, 0), (3, 2, 4, 0, 1)]:
+    raw = tactile_steps[4 + t, pad, grid[h, w], axis] - tactile_steps[1, pad, grid[h, w], axis]
+    want = np.clip(raw / (40.0 if axis == 0 else 8.0), -1, 1)
+    assert x[t, h, w, 3 * pad + axis] == pytest.approx(want, rel=1e-6)
+  with pytest.raises(ValueError, match="too few"):
+    exploratory.sample_window(tactile_steps, 1, 10, 5, grid, (40.0, 8.0))
+
+
+def test_tilt_profile_and_pivot_keep_the_contact_point():
+  angle = math.radians(10)
+  values = [float(exploratory.tilt_profile(jnp.asarray(k), 40, angle)) for k in (0, 10, 20, 30, 40)]
+  np.testing.assert_allclose(values, [0, angle, 0, -angle, 0], atol=1e-7)
+  lever, theta = 0.1, 0.2
+  for axis in ("x", "y"):
+    offset = np.asarray(exploratory.pivot_offset(jnp.asarray(theta), lever, axis))
+    c, s = math.cos(theta), math.sin(theta)
+    rot = (np.array([[1, 0, 0], [0, c, -s], [0, s, c]]) if axis == "x"
+           else np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]))
+    tip = offset + rot @ np.array([0, 0, -lever])       # hand at the offset, turned by theta
+    np.testing.assert_allclose(tip, [0, 0, -lever], atol=1e-9)
+
+
+@pytest.mark.slow
+def test_motion_records_phases_collision_and_a_scaled_sample(dataset):
+  out, summaries = dataset
+  assert summaries["press_tilt/cube"]["success_rate"] == 1.0
+  directory = os.path.join(out, "press_tilt", "cube")
+  files = sorted(f for f in os.listdir(directory) if f.endswith(".hdf5"))
+  with h5py.File(os.path.join(directory, files[0])) as f:
+    phase = f["phase"][:]
+    action = f["action"][:]
+    collision = int(f.attrs["collision_step"])
+  names = [exploratory.PHASE_NAMES[p] for p in phase]
+  order = [n for i, n in enumerate(names) if i == 0 or n != names[i - 1]]
+  # the sample ends with the tilt (or holds after it when the press ended early)
+  assert order in (["settle", "approach", "press", "tilt"],
+                   ["settle", "approach", "press", "tilt", "hold"])
+  assert names[collision] == "press"                  # detected while approaching
+  assert len(phase) == collision + TINY_MOTION["sample_steps"]
+  roll = action[:, 3] * 0.35                         # the env's action_range.rotation
+  assert roll.max() == pytest.approx(math.radians(10), rel=0.1)
+  assert roll.min() == pytest.approx(-math.radians(10), rel=0.1)
+  samples = exploration.load_samples(os.path.join(out, "press_tilt"))
+  assert samples.x.shape == (2, 40, 4, 6, 6) and samples.motion == "press_tilt"
+  assert np.abs(samples.x).max() <= 1.0 and np.abs(samples.x).max() > 0.05
+  assert np.all(np.linalg.norm(samples.label, axis=1) >= 3.0 - 1e-3)
+  assert list(samples.shape) == ["cube", "cube"]
+
+
+@pytest.mark.slow
+def test_dataset_validates_and_exports_to_lerobot(dataset, tmp_path):
+  out, _ = dataset
+  directory = os.path.join(out, "press_tilt", "cube")
+  assert demos.main(["--validate", directory, "--lerobot", str(tmp_path / "lr")]) == 0
+  info = json.loads((tmp_path / "lr" / "meta" / "info.json").read_text())
+  assert info["robot_type"] == "mjx_tactile_floating_hand"
+  assert "observation.tactile.left" in info["features"]
+
+
+def test_bad_configs_are_refused_by_name(tmp_path):
+  with pytest.raises(ValueError, match="offset_directions"):
+    mjx_tactile.make("ExploratoryInsertion", offset_directions=0)
+  with pytest.raises(ValueError, match="hole_tilt_max"):
+    mjx_tactile.make("ExploratoryInsertion", **{"randomization.hole_tilt_max": 0.01})
+  cfg = exploratory.default_config()
+  cfg.tilt_steps = 700
+  with pytest.raises(ValueError, match="sample_steps"):
+    exploratory.validate(cfg)
+  cfg = exploratory.default_config()
+  cfg.motion = "wiggle"
+  with pytest.raises(ValueError, match="expert.motion"):
+    exploratory.validate(cfg)
+  with pytest.raises(ValueError, match="episode_length"):
+    exploratory.make_run(mjx_tactile.make("ExploratoryInsertion", **TINY_ENV),
+                         exploratory.default_config(), 73)
+  with pytest.raises(FileNotFoundError, match="no such dataset directory"):
+    exploration.load_samples(str(tmp_path / "missing"))
+  with pytest.raises(ValueError, match="not one of"):
+    exploration.generate(str(tmp_path), 1, ["press_tilt"], ["star"], 1, 0, {}, {})
+
+
+@pytest.mark.slow
+def test_a_dataset_of_two_motions_is_refused(tmp_path, dataset):
+  out, _ = dataset
+  source = os.path.join(out, "press_tilt", "cube")
+  mixed = tmp_path / "mixed"
+  mixed.mkdir()
+  for i, name in enumerate(sorted(f for f in os.listdir(source) if f.endswith(".hdf5"))):
+    target = mixed / name
+    target.write_bytes(open(os.path.join(source, name), "rb").read())
+    if i == 1:
+      with h5py.File(target, "a") as f:
+        f.attrs["motion"] = "press"
+  with pytest.raises(ValueError, match="one dataset, one motion"):
+    exploration.load_samples(str(mixed))
