@@ -19,8 +19,8 @@ def get_config(size: str = "cpu") -> config_dict.ConfigDict:
   gpu = size == "gpu"
   if gpu:
     overrides = config_dict.create(kernel=(150, 4, 6))   # seed 002 Fig. 6's best
-  else:   # every model a few thousand params: a CPU trains each run in seconds
-    overrides = config_dict.create(kernel=(4, 4, 6), embed_channels=8, heads=2, ffn_dim=16,
+  else:   # small models; d divides the generator's 750-step clips (sample_steps)
+    overrides = config_dict.create(kernel=(15, 4, 6), embed_channels=8, heads=2, ffn_dim=16,
                                    mlp_hidden=16, cnn_channels=(8,), feature_dim=16,
                                    lstm_hidden=16, decoder_channels=8)
   return config_dict.create(
@@ -40,7 +40,7 @@ def get_config(size: str = "cpu") -> config_dict.ConfigDict:
       # Fig. 6: (d, h, w) kernels over heights x widths at the default d, and over depths at
       # the default (h, w); h must divide the 4 taxel rows and w the 6 columns (seed 002)
       fig6=config_dict.create(heights=(1, 2, 4), widths=(1, 2, 3, 6),
-                              depths=(50, 75, 150, 250, 375) if gpu else (2, 4, 8)),
+                              depths=(50, 75, 150, 250, 375) if gpu else (5, 15, 50)),
       # merged into each model's default_config, a key into every model that has it
       # (kernel into the Conv3D ones, cnn_channels into the CNN-LSTMs, dropout into all)
       model_overrides=overrides,

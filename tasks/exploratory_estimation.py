@@ -76,8 +76,13 @@ def model_config(name: str, overrides: config_dict.ConfigDict,
   (a Conv3D model's) where given."""
   config = error_estimators.default_config(name)
   own = dotted.flatten(config)
-  config.update_from_flattened_dict({k: v for k, v in dotted.flatten(overrides).items()
-                                     if k in own})
+  for key, value in dotted.flatten(overrides).items():
+    if key in own:
+      try:
+        config.update_from_flattened_dict({key: value})
+      except TypeError as e:   # ConfigDict keeps each field's type
+        raise ValueError(f"model_overrides.{key} = {value!r} does not fit {name}'s "
+                         f"{key} = {own[key]!r}: {e}") from None
   if kernel is not None:
     config.kernel = tuple(kernel)
   return config
@@ -178,9 +183,12 @@ def split(shape: np.ndarray, fraction: float, seed: int) -> tuple[np.ndarray, np
   return train, np.sort(val)
 
 
-def batch(x: np.ndarray, label: np.ndarray, indices: np.ndarray) -> tuple[jax.Array, jax.Array]:
-  """(x [B, T, H, W, C], label [B, 2]) of the samples `indices` [B]."""
-  return jnp.asarray(x[indices]), jnp.asarray(label[indices])
+def batch_source(x: np.ndarray, label: np.ndarray):
+  """`batch_of(indices [B]) -> (x [B, T, H, W, C], label [B, 2])` of x [N, T, H, W, C] and
+  label [N, 2], copied to the device once and gathered there (at the seed's sizes a batch
+  is 220 MB: copying each from the host would cost more than its step)."""
+  x, label = jnp.asarray(x), jnp.asarray(label)
+  return lambda indices: (x[indices], label[indices])
 
 
 @struct.dataclass
@@ -239,6 +247,12 @@ def make_validator(model, x: np.ndarray, label: np.ndarray, batch_size: int):
     return error_estimators.loss(prediction.reshape(-1, 2)[:n], jnp.zeros(()), label)[1]
 
   return lambda params: float(mse(params, batches, label))
+
+
+def mean_offset_mse(train_label: np.ndarray, val_label: np.ndarray) -> float:
+  """The validation MSE (mm^2) of always predicting the training labels' mean [2]: what an
+  estimator that learnt nothing from the clips scores."""
+  return float(np.mean((val_label - train_label.mean(0)) ** 2))
 
 
 def make_predictor(params_list: list, name: str, config: config_dict.ConfigDict):

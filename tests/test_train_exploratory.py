@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+from ml_collections import config_dict
 
 from models import error_estimators
 from tasks import exploratory_estimation as estimation
@@ -81,6 +82,10 @@ def test_a_model_override_no_model_has_is_refused():
   with pytest.raises(ValueError, match="model_overrides.kernal is a field of no model; the "
                                        "models' fields: cnn_channels"):
     estimation.plan_runs(config)
+  config.model_overrides = config_dict.create(kernel=4)   # a kernel of the wrong type
+  with pytest.raises(ValueError, match=r"model_overrides.kernel = 4 does not fit conv3d_ts's "
+                                       r"kernel = \(150, 4, 6\)"):
+    estimation.plan_runs(config)
 
 
 def test_data_that_does_not_fit_is_refused_before_training(tmp_path):
@@ -124,8 +129,9 @@ def test_the_train_step_learns_a_learnable_offset():
   validate = estimation.make_validator(model, data.x, data.label, batch_size=16)
   before = validate(state.params)
   order = np.random.default_rng(0).permutation(np.tile(np.arange(48), 20)).reshape(-1, 16)
+  batch_of = estimation.batch_source(data.x, data.label)
   for indices in order:
-    state, loss = step(state, estimation.batch(data.x, data.label, indices))
+    state, loss = step(state, batch_of(indices))
     assert np.isfinite(float(loss))
   after = validate(state.params)
   assert before > 4.0 and after < 0.2 * before
@@ -148,13 +154,17 @@ def straight_run(tmp_path_factory):
 
 
 def test_training_writes_run_directories_and_a_report(straight_run):
-  config, _, path = straight_run
+  config, data, path = straight_run
   assert path == os.path.join(config.workdir, "report.md")
   for name in ("conv3d_ts-press_tilt-k2x4x6", "cnn_lstm_ae-press_tilt"):
     final = json.load(open(os.path.join(config.workdir, name, job.FINAL_METRICS)))
     assert final["step"] == 4 and final["best_step"] in (2, 4)
     assert final["train_samples"] + final["val_samples"] == 24 and final["val_samples"] == 4
     assert np.isfinite(final["val_mse"])
+  train, val = estimation.split(data["press_tilt"].shape, 0.15, config.seed)
+  label = data["press_tilt"].label
+  assert final["mean_offset_mse"] == pytest.approx(
+      np.mean((label[val] - label[train].mean(0)) ** 2))
   results = json.load(open(os.path.join(config.workdir, "results.json")))
   assert results["table1"]["press_tilt"]["conv3d_ts"] == pytest.approx(
       json.load(open(os.path.join(config.workdir, "conv3d_ts-press_tilt-k2x4x6",
@@ -224,6 +234,7 @@ def _hand_made(config, values: dict) -> dict:
     name = estimation.RunSpec(model, motion, kernel).name
     out[name] = {"run": name, "model": model, "motion": motion, "kernel": kernel,
                  "val_mse": v, "final_val_mse": v, "best_step": 4, "step": 4,
+                 "mean_offset_mse": 8.0, "batch_size": 4,
                  "train_samples": 20, "val_samples": 4, "seconds": 1.0, "device": "cpu"}
   return out
 
@@ -292,7 +303,8 @@ def test_the_cli_trains_table_one_on_a_generated_dataset_and_resumes(tmp_path):
   workdir = str(tmp_path / "runs")
   command = [sys.executable, "-m", "train.exploratory", "--config=configs/exploratory.py",
              f"--config.data_dir={data}", f"--config.workdir={workdir}",
-             "--config.studies=table1", "--config.steps=4", "--config.batch_size=4",
+             "--config.studies=table1", "--config.model_overrides.kernel=(4, 4, 6)",
+             "--config.steps=4", "--config.batch_size=4",
              "--config.validate_every=2", "--config.checkpoint_every=2"]
   first = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=REPO)
   assert first.returncode == 0, first.stderr

@@ -79,7 +79,7 @@ def train_run(config: config_dict.ConfigDict, spec: estimation.RunSpec, samples,
   validate = estimation.make_validator(model, samples.x[val], samples.label[val], batch_size)
   out = supervised.fit(
       run, state, estimation.make_train_step(model, tx, config.seed),
-      lambda i: estimation.batch(samples.x, samples.label, train[i]), num_samples=len(train),
+      estimation.batch_source(samples.x[train], samples.label[train]), num_samples=len(train),
       batch_size=batch_size, total_steps=config.steps, config=config,
       validate=lambda s: validate(s.params), job="exploratory", desc=spec.name,
       progress=progress, started=t0)
@@ -87,7 +87,9 @@ def train_run(config: config_dict.ConfigDict, spec: estimation.RunSpec, samples,
              "kernel": list(spec.kernel) if spec.kernel else None, "step": int(out.state.step),
              "train_loss": finite_or_none(out.train_loss), "val_mse": out.best_val_loss,
              "best_step": out.best_step, "final_val_mse": out.val_loss,
-             "train_samples": len(train), "val_samples": len(val),
+             "mean_offset_mse": estimation.mean_offset_mse(samples.label[train],
+                                                           samples.label[val]),
+             "batch_size": batch_size, "train_samples": len(train), "val_samples": len(val),
              "seconds": time.perf_counter() - t0, "device": str(jax.devices()[0])}
   run.write_json(FINAL_METRICS, metrics)
   run.close()

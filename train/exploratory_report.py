@@ -249,7 +249,8 @@ def _markdown(config: config_dict.ConfigDict, t: dict, verdicts, results: dict) 
   lines = [
       "# Seed 002 offline studies: insertion-error estimators (Tables I, II, Fig. 6)", "",
       f"Best validation MSE (mm^2, mean over dY and dZ) of each run on {config.data_dir}: "
-      f"{config.steps} Adam steps at lr {config.learning_rate}, batch {config.batch_size}, "
+      f"{config.steps} Adam steps at lr {config.learning_rate}, batch "
+      f"{'/'.join(str(b) for b in sorted({r['batch_size'] for r in results.values()}))}, "
       f"{100 * (1 - config.validation_fraction):.0f}/{100 * config.validation_fraction:.0f} "
       f"split by shape, seed {config.seed}; the seed's real-robot numbers beside them. One "
       "training seed per cell: a difference smaller than the spread between training seeds "
@@ -260,6 +261,13 @@ def _markdown(config: config_dict.ConfigDict, t: dict, verdicts, results: dict) 
   for motion in TABLE_I_ROWS:
     lines.append(f"| {MOTION_LABELS[motion]} | " + " | ".join(
         _cell(t["table1"][motion][m], SEED_TABLE_I[motion][m]) for m in models) + " |")
+  baseline = {r["motion"]: r["mean_offset_mse"] for r in results.values()}
+  if baseline:
+    lines += ["", "An estimator that learnt nothing from the clips, predicting the training "
+              "offsets' mean, scores " + ", ".join(
+                  f"{v:.3f} ({MOTION_LABELS[m]})" for m, v in sorted(baseline.items())) +
+              " mm^2 (seed 002's offsets, 3-10 mm in 36 directions, give about 23 for r "
+              "uniform in that range)."]
   lines += ["", f"## Table II: ablations ({MOTION_LABELS[t['motion']]}, kernel {d}x{h}x{w})",
             "", "| | " + " | ".join(LABELS[m] if m != "conv3d_ts" else "Proposal (Conv3D-TS)"
                                     for m in ablations) + " |",
@@ -283,12 +291,12 @@ def _markdown(config: config_dict.ConfigDict, t: dict, verdicts, results: dict) 
   lines += [f"- {text}: **{verdict}**" for text, verdict in verdicts]
   lines += ["", "![Tables I and II](tables.png)", "", "![Fig. 6](fig6.png)", "",
             "## Every run", "",
-            "| Run | Best val MSE | Best step | Final val MSE | Steps | Train / val clips | "
-            "Seconds |", "|---" * 7 + "|"]
+            "| Run | Best val MSE | Best step | Final val MSE | Mean-offset MSE | Steps | "
+            "Train / val clips | Seconds |", "|---" * 8 + "|"]
   for name, r in results.items():
     lines.append(f"| {name} | {_value(r['val_mse'])} | {r['best_step']} | "
-                 f"{_value(r['final_val_mse'])} | {r['step']} | {r['train_samples']} / "
-                 f"{r['val_samples']} | {r['seconds']:.0f} |")
+                 f"{_value(r['final_val_mse'])} | {r['mean_offset_mse']:.3f} | {r['step']} | "
+                 f"{r['train_samples']} / {r['val_samples']} | {r['seconds']:.0f} |")
   devices = sorted({r["device"] for r in results.values()})
   lines += ["", f"Device: {', '.join(devices) or 'none'}. Seconds: the invocation that "
             "finished each run (a resumed run counts only its last part)."]
