@@ -17,8 +17,11 @@ def get_config(size: str = "cpu") -> config_dict.ConfigDict:
   if size not in ("cpu", "gpu"):
     raise ValueError(f"configs/exploratory.py takes 'cpu' or 'gpu', got {size!r}")
   gpu = size == "gpu"
-  if gpu:
-    overrides = config_dict.create(kernel=(150, 4, 6))   # seed 002 Fig. 6's best
+  if gpu:   # seed code's config.yaml: out_channels 32, heads 2, MLP 4 x width, no dropout
+    # (dropout 0 reaches the CNN-LSTMs too; mlp_hidden, which both families have, stays each
+    # model's default rather than give the baselines the seed model's head)
+    overrides = config_dict.create(kernel=(150, 4, 6), embed_channels=32, heads=2,
+                                   ffn_dim=128, dropout=0.0)
   else:   # small models; d divides the generator's 750-step clips (sample_steps)
     overrides = config_dict.create(kernel=(15, 4, 6), embed_channels=8, heads=2, ffn_dim=16,
                                    mlp_hidden=16, cnn_channels=(8,), feature_dim=16,
