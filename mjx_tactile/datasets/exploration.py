@@ -18,7 +18,7 @@ import sys
 
 import numpy as np
 
-from mjx_tactile import demos
+from mjx_tactile import demos, envs
 from mjx_tactile.datasets import episodes as episode_files
 from mjx_tactile.experts import exploratory
 from mjx_tactile.scenes import peg_insertion as scene
@@ -99,6 +99,10 @@ def generate(out: str, episodes: int, motions, shapes, batch: int, seed: int,
   for motion in motions:
     if motion not in exploratory.MOTIONS:
       raise ValueError(f"motion {motion!r} is not one of {exploratory.MOTIONS}")
+  if "episode_length" not in overrides:   # the motion's own length, not the env default's
+    motion_cfg = envs.apply_overrides(exploratory.default_config(), expert_overrides)
+    ctrl_dt = overrides.get("ctrl_dt", envs.get_default_config(SCENE).ctrl_dt)
+    overrides = {**overrides, "episode_length": exploratory.steps_needed(motion_cfg, ctrl_dt)}
   summaries = {}
   for motion in motions:
     for i, name in enumerate(shapes):
