@@ -1,8 +1,10 @@
 """`python -m train.exploratory_eval --config=configs/exploratory_eval.py
 --config.workdir=runs/exploratory`: seed 002's online experiment (IV.E, Fig. 5, Table III)
-with the estimator a train.exploratory run trained, on unseen objects. The default is
-small enough for a CPU; `configs/exploratory_eval.py:gpu` runs 200 episodes per object at
-the seed's motion (750-step samples) and the env's own success depth.
+with the estimator a train.exploratory run trained, on unseen objects. Every size takes
+the dataset generator's defaults (mjx_tactile.datasets.exploration: 750-step clips) and the
+env's 15 mm success depth; `cpu` runs 4 episodes per object, `gpu` 200. `tiny` is the tests'
+smoke size (40-step clips, a 3 mm start height and success depth): a model must have been
+trained on such clips, or use a sanity predictor.
 
   --config.predictor=oracle       the true offset as the prediction: a sanity check of the
                                   loop, not a result (written to online_oracle.*)
@@ -24,19 +26,18 @@ def _object(seed_object: str, **scene) -> config_dict.ConfigDict:
 
 
 def get_config(size: str = "cpu") -> config_dict.ConfigDict:
-  if size not in ("cpu", "gpu"):
-    raise ValueError(f"configs/exploratory_eval.py takes 'cpu' or 'gpu', got {size!r}")
-  gpu = size == "gpu"
-  if gpu:   # the env's defaults: 10 mm start height, success 15 mm deep
-    env = config_dict.create()
-    expert = config_dict.create(approach_depth=0.028)   # 10 + 15 mm, and 3 mm to spare
-  else:     # tests/test_exploratory_insertion.py's tiny motion; a 3 mm deep success
+  if size not in ("cpu", "gpu", "tiny"):
+    raise ValueError(f"configs/exploratory_eval.py takes 'cpu', 'gpu' or 'tiny', got {size!r}")
+  controller = exploratory_online.default_config()
+  if size == "tiny":   # tests/test_exploratory_insertion.py's tiny motion; a 3 mm deep success
     env = config_dict.create(scene=config_dict.create(start_height=0.003), success_depth=0.003)
     expert = config_dict.create(sample_steps=40, press_max_steps=10, tilt_steps=30,
                                 settle_steps=3, approach_depth=0.008)
-  controller = exploratory_online.default_config()
-  if not gpu:
     controller.update(lift_steps=10, move_steps=10, rest_steps=40)
+  else:   # the dataset generator's defaults: 10 mm start height, 750-step clips; success 15 mm
+    env = config_dict.create()
+    expert = config_dict.create(approach_depth=0.028)   # 10 + 15 mm, and 3 mm to spare
+  episodes = {"cpu": 4, "gpu": 200, "tiny": 2}[size]
   return config_dict.create(
       workdir="runs/exploratory",    # a train.exploratory workdir; online.json goes here
       # the run under workdir whose checkpoints predict; "": the conv3d_ts press_tilt run of
@@ -56,8 +57,8 @@ def get_config(size: str = "cpu") -> config_dict.ConfigDict:
           soft_box=_object("Toothpick box", peg_shape="cube", peg_size=0.018,
                            shaft_solref_timeconst=0.03),       # compliant walls
       ),
-      episodes=200 if gpu else 4,    # per object; the seed: 5
-      batch_size=200 if gpu else 4,  # episodes simulated at once
+      episodes=episodes,             # per object; the seed: 5
+      batch_size=episodes,           # episodes simulated at once
       seed=0,                        # episode i of every object draws the same offset
       env=env,                       # ExploratoryInsertion default_config overrides
       expert=expert,                 # experts.exploratory.default_config overrides

@@ -18,6 +18,9 @@ believed hole position, starting over the wrong spot that reset drew. One attemp
 
 Sign convention, in one place (`object_offset` and `corrected_xy`): a prediction is the
 object's offset from the hole centre in mm, as `info["label"]`; the hand moves by minus it.
+The true offset of an attempt is that of the hand's xy target (the object's nominal place
+under the hand): an object that slid in the compliant grasp sits further off, which the
+pads may sense and the oracle does not.
 
 The whole loop is one jitted program: a while loop over attempts (it stops when every
 episode is done) around a while loop over the attempt's env steps, each step vmapped over
@@ -154,6 +157,7 @@ class OnlineEpisodes:
   attempts: jax.Array      # [B] int32 attempts made, 1..max_attempts
   final_error: jax.Array   # [B] mm, |object offset from the hole centre| at the last attempt
   offset: jax.Array        # [B, A, 2] mm, the true offset at each attempt; nan after the last
+  tip_offset: jax.Array    # [B, A, 2] mm, the object tip's own offset as the descent starts
   hand_xy: jax.Array       # [B, A, 2] m, each attempt's hand xy target from home; nan after
   prediction: jax.Array    # [B, A, 2] mm, the predicted offset; nan without a full sample
   sampled: jax.Array       # [B, A] bool: the edge was hit and the sample is full
@@ -168,6 +172,7 @@ class _Attempt:
   env: object              # brax State
   motion: exploratory.MotionState
   window: jax.Array        # [T, pads, N, 3] tactile from the collision on
+  tip: jax.Array           # [2] m, the object tip in the hole frame as the descent starts
   finished: jax.Array      # [] bool: nothing more to do in this attempt
   success: jax.Array       # [] bool
   sampled: jax.Array       # [] bool
@@ -208,7 +213,8 @@ def make_online(env, expert_cfg: config_dict.ConfigDict, cfg: config_dict.Config
   def step(a: _Attempt, k, start_xy, xy) -> _Attempt:
     """One env step of attempt step `k` of one episode, from `start_xy` to `xy` (m)."""
     returning = k < n_return
-    motion = tree_where(k == n_return, exploratory.init(a.env.obs), a.motion)
+    starting = k == n_return
+    motion = tree_where(starting, exploratory.init(a.env.obs), a.motion)
     acted = exploratory.act(a.env.obs, motion, expert_cfg, lever, friction, dt)
     ramp = jnp.clip((k - n_lift + 1.0) / cfg.move_steps, 0.0, 1.0)
     home = jnp.zeros(6).at[:2].set(start_xy + ramp * (xy - start_xy))
@@ -229,6 +235,7 @@ def make_online(env, expert_cfg: config_dict.ConfigDict, cfg: config_dict.Config
     return _Attempt(
         env=tree_where(live, stepped, a.env),
         motion=tree_where(live & ~returning, acted, motion), window=window,
+        tip=jnp.where(starting, env.tip_in_hole_frame(a.env)[:2], a.tip),
         finished=a.finished | success | blowup | full | (live & missed),
         success=a.success | success, sampled=a.sampled | full, blowup=a.blowup | blowup)
 
@@ -240,6 +247,7 @@ def make_online(env, expert_cfg: config_dict.ConfigDict, cfg: config_dict.Config
     tactile = states.obs["tactile"]
     a = _Attempt(env=states, motion=jax.vmap(exploratory.init)(states.obs),
                  window=jnp.zeros((tactile.shape[0], window_steps) + tactile.shape[1:]),
+                 tip=jnp.zeros((tactile.shape[0], 2)),
                  finished=done, success=zeros, sampled=zeros, blowup=zeros)
     _, a = jax.lax.while_loop(
         lambda c: (c[0] < budget) & ~jnp.all(c[1].finished),
@@ -252,16 +260,17 @@ def make_online(env, expert_cfg: config_dict.ConfigDict, cfg: config_dict.Config
     b = keys.shape[0]
     nan2 = jnp.full((n_attempts, b, 2), jnp.nan)
     flags = jnp.zeros((n_attempts, b), bool)
-    record = {"offset": nan2, "hand_xy": nan2, "prediction": nan2, "sampled": flags,
+    record = {"offset": nan2, "tip_offset": nan2, "hand_xy": nan2, "prediction": nan2,
+              "sampled": flags,
               "slipped": flags, "blowup": flags}
     xy = jnp.zeros((b, 2))
-    carry = (0, states, xy, xy, jnp.zeros((b,), bool), jnp.zeros((b,), bool),
-             jnp.zeros((b,), jnp.int32), jnp.zeros((b,)), record)
+    carry = (0, states, xy, xy, jnp.zeros((b,), bool), jnp.zeros((b,), jnp.int32),
+             jnp.zeros((b,)), record)
 
     def body(c):
-      n, states, start_xy, xy, done, success, attempts, error, record = c
-      live = ~done
-      a = attempt(states, start_xy, xy, done)
+      n, states, start_xy, xy, success, attempts, error, record = c
+      live = ~success
+      a = attempt(states, start_xy, xy, success)
       x = jax.vmap(scale_window, in_axes=(0, 0, None, None))(
           a.window, a.motion.baseline, grid, expert_cfg.sensor_range)
       offset = object_offset(label, xy)
@@ -271,17 +280,18 @@ def make_online(env, expert_cfg: config_dict.ConfigDict, cfg: config_dict.Config
                           jnp.clip(corrected_xy(xy, prediction, gain), -reach, reach), xy)
       put = lambda key, value, mask: record[key].at[n].set(
           jnp.where(mask.reshape(mask.shape + (1,) * (value.ndim - 1)), value, record[key][n]))
-      record = {"offset": put("offset", offset, live), "hand_xy": put("hand_xy", xy, live),
+      record = {"offset": put("offset", offset, live),
+                "tip_offset": put("tip_offset", 1e3 * a.tip, live),
+                "hand_xy": put("hand_xy", xy, live),
                 "prediction": put("prediction", prediction, usable),
                 "sampled": put("sampled", a.sampled, live),
                 "slipped": put("slipped", a.motion.slipped, live),
                 "blowup": put("blowup", a.blowup, live)}
       error = jnp.where(live, jnp.linalg.norm(offset, axis=-1), error)
-      return (n + 1, a.env, xy, next_xy, done | a.success, success | a.success,
-              attempts + live, error, record)
+      return (n + 1, a.env, xy, next_xy, success | a.success, attempts + live, error, record)
 
     out = jax.lax.while_loop(lambda c: (c[0] < n_attempts) & ~jnp.all(c[4]), body, carry)
-    _, states, _, _, _, success, attempts, error, record = out
+    _, states, _, _, success, attempts, error, record = out
     batch_major = {k: jnp.swapaxes(v, 0, 1) for k, v in record.items()}
     return OnlineEpisodes(success=success, attempts=attempts, final_error=error,
                           hole_pos=states.info["hole_pos"], **batch_major)
@@ -303,7 +313,9 @@ def mean_interval(values: np.ndarray, confidence: float = 0.95) -> tuple[float, 
 
 def summarise(episodes: OnlineEpisodes) -> dict:
   """Success rate with its 95% Wilson interval; attempts per success (mean, 95% Student-t
-  interval of the mean); the final error; how many attempts had a sample, slipped, blew up."""
+  interval of the mean); the final error; how far the object tip sat from its nominal place
+  under the hand (it slides in the compliant grasp); how many attempts had a sample,
+  slipped, blew up."""
   success = np.asarray(episodes.success, bool)
   attempts = np.asarray(episodes.attempts)
   made = np.isfinite(np.asarray(episodes.offset)[..., 0])
@@ -316,6 +328,9 @@ def summarise(episodes: OnlineEpisodes) -> dict:
           "attempts_mean": float(attempts.mean()) if n else float("nan"),
           "final_error_mm_median": float(np.median(np.asarray(episodes.final_error)))
           if n else float("nan"),
+          "tip_drift_mm_median": float(np.median(np.linalg.norm(
+              np.asarray(episodes.tip_offset) - np.asarray(episodes.offset), axis=-1)[made]))
+          if made.any() else float("nan"),
           "attempts_made": int(made.sum()),
           "attempts_sampled": int(np.asarray(episodes.sampled)[made].sum()),
           "attempts_slipped": int(np.asarray(episodes.slipped)[made].sum()),

@@ -3,8 +3,9 @@ convention and the 0.6 gain against hand computations, the oracle succeeding, th
 predictor using every attempt, the JAX sample window equal to experts.exploratory's, the
 summaries' intervals by hand, configs refused by name, and the job's report.
 
-One compiled loop (thin_pen at the CPU config's tiny motion, B = 2, 5 attempts), built by
-train.exploratory_eval's oracle run, serves every predictor and gain: they are traced."""
+One compiled loop (thin_pen at configs/exploratory_eval.py:tiny's motion, B = 2, 5
+attempts), built by train.exploratory_eval's oracle run, serves every predictor and gain:
+they are traced."""
 
 import dataclasses
 import json
@@ -19,7 +20,10 @@ import pytest
 
 from configs import exploratory_eval as eval_config
 from mjx_tactile.experts import exploratory
+from tasks import exploratory_estimation as estimation
 from tasks import exploratory_online as online
+from tests import exploratory_fixtures as fx
+from train import exploratory as train_job
 from train import exploratory_eval as job
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -28,8 +32,8 @@ CLEARANCE_MM = 1.5
 
 
 def tiny_config(workdir: str = "unused", **overrides):
-  config = eval_config.get_config()
-  config.update(workdir=workdir, objects="thin_pen", episodes=2, batch_size=2, **overrides)
+  config = eval_config.get_config("tiny")
+  config.update(workdir=workdir, objects="thin_pen", **overrides)
   config.controller.max_attempts = ATTEMPTS
   return config
 
@@ -81,6 +85,8 @@ def test_the_hand_moves_by_minus_gain_times_the_prediction(oracle):
     assert made >= 2                   # 3-10 mm offsets: the first attempt hits the edge
     np.testing.assert_array_equal(oracle.hand_xy[b, 0], [0.0, 0.0])
     np.testing.assert_allclose(oracle.offset[b, 0], -1e3 * oracle.hole_pos[b, :2], rtol=1e-5)
+    # a fresh grasp holds the object tip right under the hand
+    np.testing.assert_allclose(oracle.tip_offset[b, 0], oracle.offset[b, 0], atol=0.05)
     for k in range(made - 1):
       assert oracle.sampled[b, k]
       np.testing.assert_allclose(oracle.prediction[b, k], oracle.offset[b, k], rtol=1e-6)
@@ -133,6 +139,7 @@ def test_the_summary_intervals_by_hand():
   episodes = online.OnlineEpisodes(
       success=np.array([True, True, True, False]), attempts=np.array([2, 3, 4, 20]),
       final_error=np.array([0.1, 0.2, 0.3, 5.0]), offset=np.zeros((4, 20, 2)),
+      tip_offset=np.full((4, 20, 2), 0.3),
       hand_xy=np.zeros((4, 20, 2)), prediction=np.zeros((4, 20, 2)),
       sampled=np.ones((4, 20), bool), slipped=np.zeros((4, 20), bool),
       blowup=np.zeros((4, 20), bool), hole_pos=np.zeros((4, 3)))
@@ -145,6 +152,7 @@ def test_the_summary_intervals_by_hand():
   assert s["attempts_per_success"] == 3.0
   assert s["attempts_per_success_ci95"] == pytest.approx([0.51586, 5.48414], abs=1e-4)
   assert s["attempts_made"] == 80 and s["attempts_sampled"] == 80
+  assert s["tip_drift_mm_median"] == pytest.approx(0.3 * np.sqrt(2))
 
 
 @pytest.mark.parametrize("field, value, message", [
@@ -202,3 +210,37 @@ def test_a_missing_model_run_is_one_line(tmp_path):
   assert len(lines) == 1 and lines[0].startswith(
       f"[exploratory_eval] error: no finished conv3d_ts press_tilt run in {tmp_path}; train "
       "one with python -m train.exploratory")
+
+
+@pytest.fixture(scope="module")
+def model_run(tmp_path_factory):
+  """A train.exploratory workdir: a 4-step conv3d_ts press_tilt run on 40-step synthetic
+  clips, beside two runs (only their final metrics) that must not be chosen."""
+  workdir = tmp_path_factory.mktemp("runs")
+  config = fx.tiny_config(str(workdir), studies="", models="conv3d_ts", motions="press_tilt")
+  (spec,) = estimation.plan_runs(config)
+  metrics = train_job.train_run(config, spec, fx.samples(clip=(40, 4, 6, 6)),
+                                str(workdir / spec.name), progress=False)
+  for name, model, mse in (("conv3d_ts-press_tilt-k4x4x6", "conv3d_ts", metrics["val_mse"] + 1),
+                           ("cnn_lstm-press_tilt", "cnn_lstm", 0.0)):
+    (workdir / name).mkdir()
+    (workdir / name / job.RUN_METRICS).write_text(json.dumps(
+        {"model": model, "motion": "press_tilt", "val_mse": mse}))
+  return workdir, spec.name
+
+
+def test_the_model_run_of_lowest_validation_mse_predicts_averaging_checkpoints(model_run):
+  workdir, name = model_run
+  run_dir = job.select_run(str(workdir), "")
+  assert run_dir == str(workdir / name)
+  assert job.select_run(str(workdir), "cnn_lstm-press_tilt").endswith("cnn_lstm-press_tilt")
+  config = tiny_config(str(workdir))
+  predict = job.model_predictor(config, run_dir, (2, 40, 4, 6, 6))
+  x = jnp.asarray(fx.samples(n=2, clip=(40, 4, 6, 6)).x)
+  want = estimation.load_predictor(run_dir, ("best", "latest"))(x)
+  np.testing.assert_allclose(predict((), x, jnp.full((2, 2), 99.0)), want, rtol=1e-6)
+  with pytest.raises(ValueError, match=r"does not take clips of shape \(20, 4, 6, 6\) \(T = "
+                                       r"expert.sample_steps\): set --config.expert"):
+    job.model_predictor(config, run_dir, (2, 20, 4, 6, 6))
+  with pytest.raises(FileNotFoundError, match="no run 'conv3d_ts-press' in"):
+    job.select_run(str(workdir), "conv3d_ts-press")

@@ -20,6 +20,7 @@ import json
 import os
 import time
 
+import flax
 import jax
 import numpy as np
 from absl import app, logging
@@ -131,7 +132,7 @@ def model_predictor(config: config_dict.ConfigDict, run_dir: str, clip_shape: tu
   predict = estimation.load_predictor(run_dir, tuple(estimation.split_names(config.checkpoints)))
   try:
     out = jax.eval_shape(predict, jax.ShapeDtypeStruct(clip_shape, np.float32))
-  except (TypeError, ValueError) as e:
+  except (TypeError, ValueError, flax.errors.FlaxError) as e:
     raise ValueError(f"the model of {run_dir} does not take clips of shape {clip_shape[1:]} "
                      "(T = expert.sample_steps): set --config.expert and --config.env as the "
                      f"training data's ({type(e).__name__}: {str(e).splitlines()[0]})") from e
@@ -200,14 +201,15 @@ def report_markdown(result: dict) -> str:
             "Success: 95% Wilson interval; attempts per success: mean over the successes, "
             "95% Student-t interval of the mean.", "",
             "| object | seed analog | success | attempts per success | seed success | "
-            "seed attempts | attempts with a sample |",
-            "|---|---|---|---|---|---|---|"]
+            "seed attempts | attempts with a sample | tip drift in the grasp, mm (median) |",
+            "|---|---|---|---|---|---|---|---|"]
   rows = [(name, s, config["object_specs"][name]["seed_object"])
           for name, s in result["objects"].items()] + [("all", result["total"], "Total")]
   for name, s, seed_object in rows:
     k, n, attempts = SEED_TABLE_III[seed_object]
     lines.append(f"| {name} | {seed_object} | {_rate(s)} | {_attempts(s)} | {k}/{n} | "
-                 f"{attempts} | {s['attempts_sampled']}/{s['attempts_made']} |")
+                 f"{attempts} | {s['attempts_sampled']}/{s['attempts_made']} | "
+                 f"{s['tip_drift_mm_median']:.2f} |")
   total = result["total"]
   met = (total["success_rate"] >= TARGET["success_rate"]
          and total["attempts_per_success"] <= TARGET["attempts_per_success"])
