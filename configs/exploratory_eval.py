@@ -33,7 +33,7 @@ def get_config(size: str = "cpu") -> config_dict.ConfigDict:
     env = config_dict.create(scene=config_dict.create(start_height=0.003), success_depth=0.003)
     expert = config_dict.create(sample_steps=40, press_max_steps=10, tilt_steps=30,
                                 settle_steps=3, approach_depth=0.008)
-    controller.update(lift_steps=10, move_steps=10, rest_steps=40)
+    controller.update(lift_steps=10, move_steps=10, rest_steps=150)
   else:   # the dataset generator's defaults: 10 mm start height, 750-step clips; success 15 mm
     env = config_dict.create()
     expert = config_dict.create(approach_depth=0.028)   # 10 + 15 mm, and 3 mm to spare

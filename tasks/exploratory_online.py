@@ -4,9 +4,11 @@ Each of B episodes makes up to `max_attempts` (seed: 20) insertion attempts at i
 believed hole position, starting over the wrong spot that reset drew. One attempt:
 
   1. lift the hand to home height at the last attempt's xy (`lift_steps`), move it
-     linearly to this attempt's xy (`move_steps`) and hold it there (`rest_steps`) while
-     the pads' elastic shear relaxes: the episode's physical state carries on (the shear
-     of a tilt takes ~0.5 s to fade; a baseline taken sooner reads its decay as a hit);
+     linearly to this attempt's xy (`move_steps`) and hold it there until the pads are
+     steady (their summed |F_t| changes by less than `settle_shear_rate` in a step; at
+     most `rest_steps`): the episode's physical state carries on. The shear a tilt leaves
+     fades over 0.2-2 s (longer for heavy objects), and the collision detector reads the
+     decay after a baseline as a hit;
   2. the exploratory motion of mjx_tactile/experts/exploratory.py, shifted by that xy:
      settle (its last step is the baseline), descend; the object going in (the env's
      `success`) ends the episode; a hit on the edge (the motion's collision detection)
@@ -58,7 +60,8 @@ def default_config() -> config_dict.ConfigDict:
       gain=0.6,            # seed 002 IV.E: the predictions "multiplied with 0.6"
       lift_steps=20,       # env steps holding the last xy at home height, before the move
       move_steps=30,       # env steps of the linear move to the new xy at home height
-      rest_steps=50,       # env steps held at the new xy before the motion's own settling
+      rest_steps=200,      # env steps at most held at the new xy, waiting for steady pads
+      settle_shear_rate=0.02,   # N per step of summed |F_t| change that counts as steady
   )
 
 
@@ -71,9 +74,14 @@ def validate(cfg: config_dict.ConfigDict) -> None:
   if not (isinstance(cfg.max_attempts, int) and cfg.max_attempts >= 1):
     raise ValueError(f"controller.max_attempts must be an integer >= 1, got {cfg.max_attempts}")
   check_gain(cfg.gain)
-  for name in ("lift_steps", "move_steps", "rest_steps"):
+  for name in ("lift_steps", "move_steps"):
     if not (isinstance(cfg[name], int) and cfg[name] >= 1):
       raise ValueError(f"controller.{name} must be an integer >= 1, got {cfg[name]}")
+  if not (isinstance(cfg.rest_steps, int) and cfg.rest_steps >= 0):
+    raise ValueError(f"controller.rest_steps must be an integer >= 0, got {cfg.rest_steps}")
+  if not cfg.settle_shear_rate > 0:
+    raise ValueError(f"controller.settle_shear_rate must be > 0 N per step, got "
+                     f"{cfg.settle_shear_rate}")
 
 
 def check_gain(gain) -> None:
@@ -172,6 +180,8 @@ class _Attempt:
   env: object              # brax State
   motion: exploratory.MotionState
   window: jax.Array        # [T, pads, N, 3] tactile from the collision on
+  previous: jax.Array      # [pads, N, 3] the last step's tactile, for the rest's steadiness
+  returning: jax.Array     # [] bool: lifting, moving or resting; the motion has not begun
   tip: jax.Array           # [2] m, the object tip in the hole frame as the descent starts
   finished: jax.Array      # [] bool: nothing more to do in this attempt
   success: jax.Array       # [] bool
@@ -180,8 +190,8 @@ class _Attempt:
 
 
 def attempt_steps(env, expert_cfg: config_dict.ConfigDict, cfg: config_dict.ConfigDict) -> int:
-  """Env steps an attempt may need: lift, move, rest, then the motion's settle, approach
-  and sample."""
+  """Env steps an attempt may need: lift, move, the longest rest, then the motion's
+  settle, approach and sample."""
   return (cfg.lift_steps + cfg.move_steps + cfg.rest_steps
           + exploratory.steps_needed(expert_cfg, env.config.ctrl_dt))
 
@@ -206,14 +216,17 @@ def make_online(env, expert_cfg: config_dict.ConfigDict, cfg: config_dict.Config
   friction = env.config.tactile.friction
   scale = jnp.asarray(env.action_range)
   reach = jnp.asarray(env.action_range[:2])
-  n_lift, n_return = cfg.lift_steps, cfg.lift_steps + cfg.move_steps + cfg.rest_steps
+  n_lift, n_moved = cfg.lift_steps, cfg.lift_steps + cfg.move_steps
+  n_return = n_moved + cfg.rest_steps
   budget = attempt_steps(env, expert_cfg, cfg)
   window_steps, n_attempts = expert_cfg.sample_steps, cfg.max_attempts
 
   def step(a: _Attempt, k, start_xy, xy) -> _Attempt:
     """One env step of attempt step `k` of one episode, from `start_xy` to `xy` (m)."""
-    returning = k < n_return
-    starting = k == n_return
+    tactile = a.env.obs["tactile"]
+    steady = jnp.sum(jnp.abs(tactile[..., 1:] - a.previous[..., 1:])) < cfg.settle_shear_rate
+    starting = a.returning & (k >= n_moved) & (steady | (k >= n_return))
+    returning = a.returning & ~starting
     motion = tree_where(starting, exploratory.init(a.env.obs), a.motion)
     acted = exploratory.act(a.env.obs, motion, expert_cfg, lever, friction, dt)
     ramp = jnp.clip((k - n_lift + 1.0) / cfg.move_steps, 0.0, 1.0)
@@ -235,6 +248,7 @@ def make_online(env, expert_cfg: config_dict.ConfigDict, cfg: config_dict.Config
     return _Attempt(
         env=tree_where(live, stepped, a.env),
         motion=tree_where(live & ~returning, acted, motion), window=window,
+        previous=tactile, returning=returning,
         tip=jnp.where(starting, env.tip_in_hole_frame(a.env)[:2], a.tip),
         finished=a.finished | success | blowup | full | (live & missed),
         success=a.success | success, sampled=a.sampled | full, blowup=a.blowup | blowup)
@@ -247,6 +261,7 @@ def make_online(env, expert_cfg: config_dict.ConfigDict, cfg: config_dict.Config
     tactile = states.obs["tactile"]
     a = _Attempt(env=states, motion=jax.vmap(exploratory.init)(states.obs),
                  window=jnp.zeros((tactile.shape[0], window_steps) + tactile.shape[1:]),
+                 previous=tactile, returning=jnp.ones_like(done),
                  tip=jnp.zeros((tactile.shape[0], 2)),
                  finished=done, success=zeros, sampled=zeros, blowup=zeros)
     _, a = jax.lax.while_loop(

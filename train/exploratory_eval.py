@@ -213,10 +213,13 @@ def report_markdown(result: dict) -> str:
   total = result["total"]
   met = (total["success_rate"] >= TARGET["success_rate"]
          and total["attempts_per_success"] <= TARGET["attempts_per_success"])
+  verdict = "met" if met else "not met"
+  if result["predictor"] != "model":
+    verdict += f" by the {result['predictor']} predictor, which says nothing of a model"
   lines += ["", f"Target (the issue): >= {100 * TARGET['success_rate']:.0f}% success with <= "
-            f"{TARGET['attempts_per_success']:g} attempts on average: "
-            f"{'met' if met else 'not met'} ({100 * total['success_rate']:.0f}%, "
-            f"{total['attempts_per_success']:.1f} attempts)."]
+            f"{TARGET['attempts_per_success']:g} attempts on average: {verdict} "
+            f"({100 * total['success_rate']:.0f}%, {total['attempts_per_success']:.1f} "
+            "attempts)."]
   return "\n".join(lines) + "\n"
 
 
