@@ -65,6 +65,13 @@ def oracle(job_run):
                                   for f in dataclasses.fields(online.OnlineEpisodes)})
 
 
+def test_the_controller_defaults_are_the_seeds():
+  cfg = online.default_config()
+  assert cfg.max_attempts == 20 and cfg.gain == 0.6      # seed 002 IV.E
+  for size in ("cpu", "gpu", "tiny"):
+    assert eval_config.get_config(size).controller.max_attempts == 20
+
+
 def test_the_sign_convention_by_hand():
   label = jnp.array([3.0, -4.0])     # mm: the object sits 3 mm along +x of the hole centre
   np.testing.assert_allclose(online.object_offset(label, jnp.array([0.001, 0.002])),
