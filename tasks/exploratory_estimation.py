@@ -11,7 +11,6 @@ Shapes: N samples, B batch, T time, H taxel rows, W taxel columns, C channels, K
 
 import dataclasses
 import math
-import os
 
 import jax
 import jax.numpy as jnp
@@ -20,10 +19,9 @@ import optax
 from flax import struct
 from ml_collections import config_dict
 
-from core import dotted, files
+from core import dotted
 from mjx_tactile.experts import exploratory as exploratory_motion
 from models import error_estimators
-from train import supervised
 
 STUDIES = ("table1", "table2", "fig6")
 MOTIONS = exploratory_motion.MOTIONS   # ("press_tilt", "press"): Table I's two motions
@@ -271,23 +269,3 @@ def make_predictor(params_list: list, name: str, config: config_dict.ConfigDict)
     return predictions.mean(0)
 
   return lambda x: average(stacked, jnp.asarray(x, jnp.float32))
-
-
-def load_checkpoints(workdir: str, which: tuple[str, ...] = ("best", "latest")) -> list:
-  """The params of run `workdir`'s distinct checkpoints among `which` ("best": lowest
-  validation MSE; "latest"), in that order; a step both name is loaded once."""
-  params, steps = [], []
-  for w in which:
-    step, state = supervised.restore_checkpoint(workdir, w)
-    if step not in steps:
-      steps.append(step)
-      params.append(state["params"])
-  return params
-
-
-def load_predictor(workdir: str, which: tuple[str, ...] = ("best", "latest")):
-  """make_predictor of run `workdir` (a train.exploratory run directory: its config.json
-  names the model and its config) over its checkpoints `which`."""
-  saved = files.read_json(os.path.join(workdir, "config.json"))
-  return make_predictor(load_checkpoints(workdir, which), saved["model"],
-                        config_dict.ConfigDict(saved["model_config"]))

@@ -24,6 +24,7 @@ from tasks import exploratory_estimation as estimation
 from tasks import exploratory_online as online
 from tests import exploratory_fixtures as fx
 from train import exploratory as train_job
+from train import exploratory_checkpoints
 from train import exploratory_eval as job
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -244,7 +245,7 @@ def test_the_model_run_of_lowest_validation_mse_predicts_averaging_checkpoints(m
   config = tiny_config(str(workdir))
   predict = job.model_predictor(config, run_dir, (2, 40, 4, 6, 6))
   x = jnp.asarray(fx.samples(n=2, clip=(40, 4, 6, 6)).x)
-  want = estimation.load_predictor(run_dir, ("best", "latest"))(x)
+  want = exploratory_checkpoints.load_predictor(run_dir, ("best", "latest"))(x)
   np.testing.assert_allclose(predict((), x, jnp.full((2, 2), 99.0)), want, rtol=1e-6)
   with pytest.raises(ValueError, match=r"does not take clips of shape \(20, 4, 6, 6\) \(T = "
                                        r"expert.sample_steps\): set --config.expert"):

@@ -18,8 +18,8 @@ from models import error_estimators
 from tasks import exploratory_estimation as estimation
 from tests import exploratory_fixtures as fx
 from train import exploratory as job
+from train import exploratory_checkpoints, supervised
 from train import exploratory_report as report
-from train import supervised
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -207,7 +207,7 @@ def test_a_workdir_of_another_model_config_is_refused(straight_run):
 def test_the_predictor_averages_the_checkpoints_outputs(straight_run):
   config, data, _ = straight_run
   workdir = os.path.join(config.workdir, "cnn_lstm_ae-press_tilt")
-  params = estimation.load_checkpoints(workdir)
+  params = exploratory_checkpoints.load_checkpoints(workdir)
   x = data["press_tilt"].x[:3]
   saved = json.load(open(os.path.join(workdir, "config.json")))
   model = error_estimators.build("cnn_lstm_ae", estimation.model_config(
@@ -221,7 +221,7 @@ def test_the_predictor_averages_the_checkpoints_outputs(straight_run):
                                                               config.model_overrides))
   np.testing.assert_allclose(predict(x), (first + second) / 2, rtol=1e-5, atol=1e-6)
   # the online loop's entry: the run directory's best and latest checkpoints, averaged
-  loaded = estimation.load_predictor(workdir)
+  loaded = exploratory_checkpoints.load_predictor(workdir)
   want = np.mean([model.apply(p, x)[0] for p in params], axis=0)
   np.testing.assert_allclose(loaded(x), want, rtol=1e-5, atol=1e-6)
   assert loaded(x).shape == (3, 2)

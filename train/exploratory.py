@@ -12,7 +12,7 @@ Each run (model, motion, kernel: tasks/exploratory_estimation.RunSpec) trains in
 TensorBoard, latest and best checkpoints) plus final_metrics.json; `workdir/report.md`,
 results.json, tables.png and fig6.png (train.exploratory_report) cover every run. Rerunning
 the same command resumes exactly; a finished run is only re-reported. The online
-controller loads a run's predictor with `exploratory_estimation.load_predictor(run_dir)`.
+controller loads a run's predictor with `train.exploratory_checkpoints.load_predictor(run_dir)`.
 """
 
 import os

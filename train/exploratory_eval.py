@@ -32,7 +32,7 @@ from mjx_tactile import compilation_cache, envs
 from mjx_tactile.experts import exploratory
 from tasks import exploratory_estimation as estimation
 from tasks import exploratory_online as online
-from train import user_errors
+from train import exploratory_checkpoints, user_errors
 from train.run_directory import finite_or_none
 
 PREDICTORS = ("model", "oracle", "zero")
@@ -129,7 +129,8 @@ def predictor_params(predictor: str):
 def model_predictor(config: config_dict.ConfigDict, run_dir: str, clip_shape: tuple[int, ...]):
   """The Predictor of run `run_dir`'s checkpoints `config.checkpoints`, averaged, checked to
   take clips of `clip_shape` (B, T, H, W, C)."""
-  predict = estimation.load_predictor(run_dir, tuple(estimation.split_names(config.checkpoints)))
+  which = tuple(estimation.split_names(config.checkpoints))
+  predict = exploratory_checkpoints.load_predictor(run_dir, which)
   try:
     out = jax.eval_shape(predict, jax.ShapeDtypeStruct(clip_shape, np.float32))
   except (TypeError, ValueError, flax.errors.FlaxError) as e:
