@@ -7,7 +7,7 @@ Prints the device; per shape the motion's compile time and its rollout of `--bat
 trials (episodes/s, physics steps/s); C MuJoCo stepping the first shape's scene on all
 cores (the same physics and native tactile sensors, no controller) as the baseline; the
 total for all shapes (the seed's ~2000 trials: 4 shapes x 500; goal on one GPU: under 2
-minutes); then per model the jitted
+minutes); the online loop's episodes/s with the oracle predictor; then per model the jitted
 Adam update's train steps/s and samples/s at the clip length of `--size` (gpu: the seed's
 750 steps), with `configs/exploratory.py`'s model sizes. Trials are rolled out but not
 written (writing is `mjx_tactile.datasets.exploration`'s). `--size cpu` shrinks the motion
@@ -32,6 +32,7 @@ from mjx_tactile.experts import exploratory
 from mjx_tactile.scenes import peg_insertion as scene
 from models import error_estimators
 from tasks import exploratory_estimation as estimation
+from tasks import exploratory_online as online
 
 CPU_ENV = {"scene.start_height": 0.003}
 CPU_MOTION = {"sample_steps": 40, "press_max_steps": 10, "tilt_steps": 30, "settle_steps": 3,
@@ -122,6 +123,27 @@ def bench_training(name: str, batch: int, config, clip_steps: int, steps: int) -
   return {"steps_per_s": rate, "samples_per_s": rate * batch, "compile_s": compile_s}
 
 
+def bench_online(batch: int, size: str) -> dict:
+  """Online episodes/s (seed 002 IV.E's loop, up to 20 attempts) with the oracle
+  predictor (the true offset, affine scale 1), the 20 mm cylinder, gain 0.6."""
+  motion = envs.apply_overrides(exploratory.default_config(), {
+      **(CPU_MOTION if size == "cpu" else {}), "approach_depth": 0.021 if size == "cpu" else
+      0.028})
+  env = mjx_tactile.make("ExploratoryInsertion", **(CPU_ENV if size == "cpu" else {}))
+  run = online.make_online(env, motion, online.default_config(), online.affine_predictor)
+  keys = exploratory.episode_keys(0, 0, batch)
+  params, gain = online.affine_params(1.0), jnp.asarray(0.6)
+  t = time.perf_counter()
+  compiled = run.lower(keys, params, gain).compile()
+  compile_s = time.perf_counter() - t
+  t = time.perf_counter()
+  episodes = jax.block_until_ready(compiled(keys, params, gain))
+  seconds = time.perf_counter() - t
+  return {"episodes_per_s": batch / seconds, "seconds": seconds, "compile_s": compile_s,
+          "attempts": float(np.mean(np.asarray(episodes.attempts))),
+          "success": float(np.mean(np.asarray(episodes.success)))}
+
+
 def main(argv=None):
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--size", default="gpu", choices=["cpu", "gpu"])
@@ -131,6 +153,7 @@ def main(argv=None):
   parser.add_argument("--models", nargs="*", default=["conv3d_ts", "cnn_lstm", "cnn_lstm_ae"],
                       choices=error_estimators.MODELS)
   parser.add_argument("--train-steps", type=int, default=20)
+  parser.add_argument("--online-batch", type=int, default=200, help="0: no online figure")
   parser.add_argument("--c-envs", type=int, default=64, help="C MuJoCo envs over all cores")
   parser.add_argument("--c-steps", type=int, default=2000, help="physics steps per C env")
   args = parser.parse_args(argv)
@@ -155,6 +178,11 @@ def main(argv=None):
     print(f"generation, all {total['episodes']} trials: {total['seconds']:.1f} s rolling out, "
           f"{total['compile_s']:.0f} s compiling, "
           f"{total['seconds'] + total['compile_s']:.1f} s in all", flush=True)
+  if args.online_batch:
+    r = bench_online(args.online_batch, args.size)
+    print(f"online, oracle predictor, B = {args.online_batch}: {r['episodes_per_s']:.2f} "
+          f"episodes/s ({r['seconds']:.1f} s, {r['attempts']:.1f} attempts per episode, "
+          f"{100 * r['success']:.0f}% success; compile {r['compile_s']:.0f} s)", flush=True)
   config = exploratory_config.get_config(args.size)
   for name in args.models:
     clip_steps = exploratory.default_config().sample_steps if args.size == "gpu" else (
