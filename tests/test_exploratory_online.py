@@ -237,6 +237,7 @@ def model_run(tmp_path_factory):
   return workdir, spec.name
 
 
+@pytest.mark.slow
 def test_the_model_run_of_lowest_validation_mse_predicts_averaging_checkpoints(model_run):
   workdir, name = model_run
   run_dir = job.select_run(str(workdir), "")

@@ -81,9 +81,10 @@ def validate(cfg: config_dict.ConfigDict) -> None:
                      f"{cfg.peg_taper}")
   if not 100.0 <= cfg.shaft_density <= 1e5:
     raise ValueError(f"shaft_density must be in [100, 1e5] kg/m^3, got {cfg.shaft_density}")
-  if not 2 * cfg.timestep <= cfg.shaft_solref_timeconst <= 0.1:
-    raise ValueError(f"shaft_solref_timeconst must be in [2 timestep = {2 * cfg.timestep:g}, "
-                     f"0.1] s, got {cfg.shaft_solref_timeconst}")
+  # MuJoCo raises a time constant below 2 timesteps to that itself (refsafe)
+  if not 0 < cfg.shaft_solref_timeconst <= 0.1:
+    raise ValueError(f"shaft_solref_timeconst must be in (0, 0.1] s, got "
+                     f"{cfg.shaft_solref_timeconst}")
   if not 6 <= cfg.round_segments <= 16:
     raise ValueError(f"round_segments must be in [6, 16] (meshes of <= 32 vertices), "
                      f"got {cfg.round_segments}")
