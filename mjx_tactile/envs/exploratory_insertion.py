@@ -63,16 +63,8 @@ def _validate(cfg: config_dict.ConfigDict) -> None:
   if unknown:
     raise ValueError(f"unknown ExploratoryInsertion field(s) {sorted(unknown)}; known: "
                      f"{sorted(known)}")
-  if not 1 / 500 - 1e-9 <= cfg.ctrl_dt <= 0.05 + 1e-9:
-    raise ValueError(f"ctrl_dt must be in [0.002, 0.05] s (20 to 500 Hz), got {cfg.ctrl_dt}")
-  ratio = cfg.ctrl_dt / cfg.scene.timestep
-  if abs(ratio - round(ratio)) > 1e-6:
-    raise ValueError(f"ctrl_dt ({cfg.ctrl_dt}) must be a multiple of scene.timestep "
-                     f"({cfg.scene.timestep})")
+  peg_insertion.check_rate_and_offsets(cfg, (20, 500))
   r = cfg.randomization
-  if not 0 <= r.hole_offset_min <= r.hole_offset_max <= 0.02:
-    raise ValueError("randomization.hole_offset_min/max must satisfy 0 <= min <= max <= 0.02 m, "
-                     f"got {r.hole_offset_min}, {r.hole_offset_max}")
   if r.hole_tilt_max != 0 or r.grasp_misalignment_max != 0:
     raise ValueError("randomization.hole_tilt_max and grasp_misalignment_max must be 0 here: "
                      "seed 002 has position errors only")
@@ -87,16 +79,11 @@ def _validate(cfg: config_dict.ConfigDict) -> None:
   for field, value in positive.items():
     if not value > 0:
       raise ValueError(f"{field} must be > 0, got {value}")
-  if cfg.episode_length < 1:
-    raise ValueError(f"episode_length must be >= 1, got {cfg.episode_length}")
   if cfg.success_depth > cfg.scene.hole_depth:
     raise ValueError(f"success_depth must be in (0, scene.hole_depth={cfg.scene.hole_depth}] m, "
                      f"got {cfg.success_depth}")
   if cfg.audio:
     raise ValueError("audio must be False: ExploratoryInsertion senses touch only")
-  if max(abs(cfg.grasp_offset.x), abs(cfg.grasp_offset.z)) > 0.005:
-    raise ValueError(f"grasp_offset.x and .z must be within +-0.005 m, got "
-                     f"{cfg.grasp_offset.x}, {cfg.grasp_offset.z}")
 
 
 class ExploratoryInsertion(peg_insertion.PegInsertion):

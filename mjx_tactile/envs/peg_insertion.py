@@ -56,9 +56,13 @@ def default_config() -> config_dict.ConfigDict:
   )
 
 
-def _validate(cfg: config_dict.ConfigDict) -> None:
-  if not 1 / 60 - 1e-9 <= cfg.ctrl_dt <= 0.2 + 1e-9:
-    raise ValueError(f"ctrl_dt must be in [1/60, 0.2] s (5 to 60 Hz), got {cfg.ctrl_dt}")
+def check_rate_and_offsets(cfg: config_dict.ConfigDict, rates_hz: tuple[int, int]) -> None:
+  """The checks every peg-scene env shares: ctrl_dt within `rates_hz` (low, high) and a
+  multiple of the physics step, the hole offsets, the grasp offset, the episode length."""
+  low, high = rates_hz
+  if not 1 / high - 1e-9 <= cfg.ctrl_dt <= 1 / low + 1e-9:
+    raise ValueError(f"ctrl_dt must be in [1/{high}, {1 / low:g}] s ({low} to {high} Hz), "
+                     f"got {cfg.ctrl_dt}")
   ratio = cfg.ctrl_dt / cfg.scene.timestep
   if abs(ratio - round(ratio)) > 1e-6:
     raise ValueError(f"ctrl_dt ({cfg.ctrl_dt}) must be a multiple of scene.timestep "
@@ -67,17 +71,22 @@ def _validate(cfg: config_dict.ConfigDict) -> None:
   if not 0 <= r.hole_offset_min <= r.hole_offset_max <= 0.02:
     raise ValueError("randomization.hole_offset_min/max must satisfy 0 <= min <= max <= 0.02 m, "
                      f"got {r.hole_offset_min}, {r.hole_offset_max}")
+  if max(abs(cfg.grasp_offset.x), abs(cfg.grasp_offset.z)) > 0.005:
+    raise ValueError(f"grasp_offset.x and .z must be within +-0.005 m, got "
+                     f"{cfg.grasp_offset.x}, {cfg.grasp_offset.z}")
+  if cfg.episode_length < 1:
+    raise ValueError(f"episode_length must be >= 1, got {cfg.episode_length}")
+
+
+def _validate(cfg: config_dict.ConfigDict) -> None:
+  check_rate_and_offsets(cfg, (5, 60))
+  r = cfg.randomization
   if not 0 <= r.hole_tilt_max <= np.deg2rad(10):
     raise ValueError("randomization.hole_tilt_max must be in [0, 10 deg], got "
                      f"{r.hole_tilt_max} rad")
   if not 0 <= r.grasp_misalignment_max <= np.deg2rad(20):
     raise ValueError("randomization.grasp_misalignment_max must be in [0, 20 deg], got "
                      f"{r.grasp_misalignment_max} rad")
-  if max(abs(cfg.grasp_offset.x), abs(cfg.grasp_offset.z)) > 0.005:
-    raise ValueError(f"grasp_offset.x and .z must be within +-0.005 m, got "
-                     f"{cfg.grasp_offset.x}, {cfg.grasp_offset.z}")
-  if cfg.episode_length < 1:
-    raise ValueError(f"episode_length must be >= 1, got {cfg.episode_length}")
   # ranges where the physics needs them: a negative stiffness pulls taxels into contact,
   # zero solver iterations leave constraints unsolved
   positive = {"tactile.normal_stiffness": cfg.tactile.normal_stiffness,
