@@ -23,3 +23,10 @@ def efc_force(data: mjx.Data) -> jax.Array:
 def contact_slots(data: mjx.Data) -> int:
   """How many contact slots MJX allocates for `data`'s model."""
   return int(data._impl.ncon)
+
+
+def collision_pairs(mj_model) -> int:
+  """How many geom pairs MJX's collision driver checks every step for `mj_model` (its
+  `<pair>`s and the contype/conaffinity-filtered body pairs), before its own culling."""
+  from mujoco.mjx._src import collision_driver  # noqa: PLC0415 (private, pinned above)
+  return sum(1 for _ in collision_driver.geom_pairs(mj_model))
