@@ -1,11 +1,13 @@
-"""Transformer blocks shared by the policies of models/ (ACT, and the coming Conv3D-TS and
-VTTB transformers): multi-head attention with key padding masks, DETR-style encoder and
-decoder layers (post-norm as ACT builds them, or pre-norm), a feed-forward block, fixed
-1-D and 2-D sine position embeddings and learned embeddings.
+"""Transformer blocks shared by the policies of models/ (ACT, Conv3D-TS and VTTB):
+multi-head attention with key padding and attention masks, DETR-style encoder and decoder
+layers (post-norm as ACT builds them, or pre-norm), a pre-norm cross-attention encoder
+(one modality's queries attending another's keys and values, seed 004 Section III-B.2), a
+feed-forward block, fixed 1-D and 2-D sine position embeddings and learned embeddings.
 
 Position embeddings are added to queries and keys but not to values, at every layer, as
-DETR and ACT do (Carion et al. 2020; Zhao et al. 2023). Masks follow PyTorch's
-`key_padding_mask`: True marks a padded key that no query may attend to.
+DETR and ACT do (Carion et al. 2020; Zhao et al. 2023). Masks follow PyTorch's boolean
+`key_padding_mask` [B, K] and `attn_mask` [B or 1, Q, K]: True marks a key that no query
+(key_padding_mask) or that query (attention_mask) may attend to.
 
 Every module takes `dtype` (compute) and `param_dtype` (storage), so that bf16 compute
 keeps fp32 params; attention logits and softmax are always computed in fp32.
@@ -74,15 +76,19 @@ class LearnedEmbedding(nn.Module):
 
 
 def attention_weights(query: jax.Array, key: jax.Array,
-                      key_padding_mask: jax.Array | None = None) -> jax.Array:
+                      key_padding_mask: jax.Array | None = None,
+                      attention_mask: jax.Array | None = None) -> jax.Array:
   """[B, H, Q, K] softmax(q k^T / sqrt(D_h)) in fp32 of query [B, Q, H, D_h] and key
-  [B, K, H, D_h]; key_padding_mask [B, K] (True = padded) gives those keys weight 0."""
+  [B, K, H, D_h]; key_padding_mask [B, K] (True = padded) gives those keys weight 0, and
+  attention_mask [B or 1, Q, K] (True = blocked) gives key k weight 0 for query q."""
   scale = 1.0 / math.sqrt(query.shape[-1])
   logits = jnp.einsum("bqhd,bkhd->bhqk", query.astype(jnp.float32),
                       key.astype(jnp.float32)) * scale
+  # finfo.min rather than -inf: a row with every key blocked stays finite (uniform)
   if key_padding_mask is not None:
-    # finfo.min rather than -inf: a row with every key padded stays finite (uniform)
     logits = jnp.where(key_padding_mask[:, None, None, :], jnp.finfo(jnp.float32).min, logits)
+  if attention_mask is not None:
+    logits = jnp.where(attention_mask[:, None], jnp.finfo(jnp.float32).min, logits)
   return jax.nn.softmax(logits, axis=-1)
 
 
@@ -97,8 +103,10 @@ class MultiHeadAttention(nn.Module):
   @nn.compact
   def __call__(self, query: jax.Array, key: jax.Array, value: jax.Array,
                key_padding_mask: jax.Array | None = None,
-               deterministic: bool = True) -> jax.Array:
-    """[B, Q, D] from query [B, Q, D], key and value [B, K, D], key_padding_mask [B, K]."""
+               deterministic: bool = True,
+               attention_mask: jax.Array | None = None) -> jax.Array:
+    """[B, Q, D] from query [B, Q, D], key and value [B, K, D], key_padding_mask [B, K]
+    and attention_mask [B or 1, Q, K] (True = blocked)."""
     dim = query.shape[-1]
     if dim % self.heads:
       raise ValueError(f"attention width {dim} is not divisible by heads={self.heads}")
@@ -106,7 +114,7 @@ class MultiHeadAttention(nn.Module):
         (self.heads, dim // self.heads), kernel_init=xavier, dtype=self.dtype,
         param_dtype=self.param_dtype, name=name)(x)
     q, k, v = project("query", query), project("key", key), project("value", value)
-    weights = attention_weights(q, k, key_padding_mask)
+    weights = attention_weights(q, k, key_padding_mask, attention_mask)
     self.sow("intermediates", "attention_weights", weights)
     weights = nn.Dropout(self.dropout)(weights, deterministic=deterministic)
     out = jnp.einsum("bhqk,bkhd->bqhd", weights.astype(self.dtype), v)
@@ -149,9 +157,11 @@ class EncoderLayer(nn.Module):
   @nn.compact
   def __call__(self, x: jax.Array, pos: jax.Array | None = None,
                key_padding_mask: jax.Array | None = None,
-               deterministic: bool = True) -> jax.Array:
+               deterministic: bool = True,
+               attention_mask: jax.Array | None = None) -> jax.Array:
     """[B, T, D] from x [B, T, D], pos [B or 1, T, D] added to queries and keys,
-    key_padding_mask [B, T] (True = padded token)."""
+    key_padding_mask [B, T] (True = padded token), attention_mask [B or 1, T, T]
+    (True = query t may not attend key t', e.g. a causal mask)."""
     kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
     norm = lambda name: nn.LayerNorm(name=name, **kw)
     drop = lambda y: nn.Dropout(self.dropout)(y, deterministic=deterministic)
@@ -160,10 +170,11 @@ class EncoderLayer(nn.Module):
     if self.pre_norm:
       y = norm("norm1")(x)
       qk = _with_position(y, pos)
-      x = x + drop(attention(qk, qk, y, key_padding_mask, deterministic))
+      x = x + drop(attention(qk, qk, y, key_padding_mask, deterministic, attention_mask))
       return x + drop(ffn(norm("norm2")(x), deterministic))
     qk = _with_position(x, pos)
-    x = norm("norm1")(x + drop(attention(qk, qk, x, key_padding_mask, deterministic)))
+    x = norm("norm1")(x + drop(attention(qk, qk, x, key_padding_mask, deterministic,
+                                         attention_mask)))
     return norm("norm2")(x + drop(ffn(x, deterministic)))
 
 
@@ -223,12 +234,69 @@ class Encoder(nn.Module):
   @nn.compact
   def __call__(self, x: jax.Array, pos: jax.Array | None = None,
                key_padding_mask: jax.Array | None = None,
-               deterministic: bool = True) -> jax.Array:
+               deterministic: bool = True,
+               attention_mask: jax.Array | None = None) -> jax.Array:
     """[B, T, D]; arguments as EncoderLayer."""
     kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
     for i in range(self.layers):
       x = EncoderLayer(self.heads, self.ffn_dim, self.dropout, self.pre_norm, self.activation,
-                       name=f"layer{i}", **kw)(x, pos, key_padding_mask, deterministic)
+                       name=f"layer{i}", **kw)(x, pos, key_padding_mask, deterministic,
+                                               attention_mask)
+    return nn.LayerNorm(name="final_norm", **kw)(x) if self.final_norm else x
+
+
+class CrossEncoderLayer(nn.Module):
+  """Pre-norm cross-attention and feed-forward, each with a residual (seed 004, Section
+  III-B.2; Tsai et al. 2019's crossmodal transformer):
+    Z^ = MCA(LN(Z), LN(S), LN(S)) + Z;  Z' = MLP(LN(Z^)) + Z^,
+  where the source S is the other modality's input tokens, the same at every layer."""
+  heads: int
+  ffn_dim: int
+  dropout: float = 0.1
+  activation: str = "gelu"
+  dtype: Any = jnp.float32
+  param_dtype: Any = jnp.float32
+
+  @nn.compact
+  def __call__(self, x: jax.Array, source: jax.Array,
+               source_padding_mask: jax.Array | None = None,
+               attention_mask: jax.Array | None = None,
+               deterministic: bool = True) -> jax.Array:
+    """[B, Q, D] from queries x [B, Q, D] and source [B, K, D]; source_padding_mask
+    [B, K] (True = padded), attention_mask [B or 1, Q, K] (True = blocked)."""
+    kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
+    norm = lambda name: nn.LayerNorm(name=name, **kw)
+    drop = lambda y: nn.Dropout(self.dropout)(y, deterministic=deterministic)
+    source = norm("source_norm")(source)
+    y = MultiHeadAttention(self.heads, self.dropout, name="cross_attention", **kw)(
+        norm("norm1")(x), source, source, source_padding_mask, deterministic, attention_mask)
+    x = x + drop(y)
+    ffn = FeedForward(self.ffn_dim, self.dropout, self.activation, name="ffn", **kw)
+    return x + drop(ffn(norm("norm2")(x), deterministic))
+
+
+class CrossEncoder(nn.Module):
+  """`layers` CrossEncoderLayers over one source, then a LayerNorm if final_norm."""
+  layers: int
+  heads: int
+  ffn_dim: int
+  dropout: float = 0.1
+  final_norm: bool = False
+  activation: str = "gelu"
+  dtype: Any = jnp.float32
+  param_dtype: Any = jnp.float32
+
+  @nn.compact
+  def __call__(self, x: jax.Array, source: jax.Array,
+               source_padding_mask: jax.Array | None = None,
+               attention_mask: jax.Array | None = None,
+               deterministic: bool = True) -> jax.Array:
+    """[B, Q, D]; arguments as CrossEncoderLayer."""
+    kw = dict(dtype=self.dtype, param_dtype=self.param_dtype)
+    for i in range(self.layers):
+      x = CrossEncoderLayer(self.heads, self.ffn_dim, self.dropout, self.activation,
+                            name=f"layer{i}", **kw)(x, source, source_padding_mask,
+                                                    attention_mask, deterministic)
     return nn.LayerNorm(name="final_norm", **kw)(x) if self.final_norm else x
 
 
