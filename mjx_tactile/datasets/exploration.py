@@ -20,6 +20,7 @@ import numpy as np
 
 from mjx_tactile import demos, envs
 from mjx_tactile.datasets import episodes as episode_files
+from mjx_tactile.datasets import manifest
 from mjx_tactile.experts import exploratory
 from mjx_tactile.scenes import peg_insertion as scene
 
@@ -37,15 +38,9 @@ class Samples:
 
 
 def _dataset_dirs(directory: str) -> list[str]:
-  """`directory` itself if it holds episodes, else its subdirectories that do."""
-  if not os.path.isdir(directory):
-    raise FileNotFoundError(
-        f"{directory}: no such dataset directory; make it with `python -m "
-        f"mjx_tactile.datasets.exploration --out {os.path.dirname(directory) or '.'} ...`")
-  if any(f.endswith(".hdf5") for f in os.listdir(directory)):
-    return [directory]
-  return sorted(p for p in (os.path.join(directory, d) for d in os.listdir(directory))
-                if os.path.isdir(p) and any(f.endswith(".hdf5") for f in os.listdir(p)))
+  return manifest.dataset_directories(
+      directory, f"python -m mjx_tactile.datasets.exploration --out "
+                 f"{os.path.dirname(directory) or '.'} ...")
 
 
 def episode_sample(arrays: dict, attrs: dict) -> np.ndarray:

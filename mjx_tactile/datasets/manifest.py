@@ -271,3 +271,16 @@ def _entries(manifest: dict, path: str) -> tuple[dict[str, dict], list[str]]:
     problems.append(f"{path}: num_episodes is {manifest.get('num_episodes')!r} but it lists "
                     f"{len(episodes)} episodes")
   return entries, problems
+
+
+def dataset_directories(directory: str, make_command: str) -> list[str]:
+  """`directory` itself if it holds episode files, else its subdirectories that do (a
+  dataset of several recordings, one per scene setting), sorted; FileNotFoundError naming
+  `make_command` where there is no such directory."""
+  if not os.path.isdir(directory):
+    raise FileNotFoundError(f"{directory}: no such dataset directory; make it with "
+                            f"`{make_command}`")
+  if any(f.endswith(".hdf5") for f in os.listdir(directory)):
+    return [directory]
+  return sorted(p for p in (os.path.join(directory, d) for d in os.listdir(directory))
+                if os.path.isdir(p) and any(f.endswith(".hdf5") for f in os.listdir(p)))
