@@ -9,6 +9,7 @@ the expert runs batched under jit (`run`).
 """
 
 import enum
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -160,6 +161,17 @@ def act(obs, expert: ExpertState, cfg: config_dict.ConfigDict, home: jax.Array,
   return target, expert
 
 
+class Controller(NamedTuple):
+  """A demonstrator of PegInsertion: `validate(cfg)`, `init(state, rng, cfg) -> its state`,
+  `act(obs, its state, cfg, home, dt) -> (hand target [3], its state)`."""
+  validate: Callable
+  init: Callable
+  act: Callable
+
+
+SCRIPTED = Controller(validate, init, act)
+
+
 @struct.dataclass
 class Demonstrations:
   obs: dict             # each [T, B, ...]
@@ -178,23 +190,29 @@ def episode_keys(seed: int, first: int, count: int) -> jax.Array:
   return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(first, first + count))
 
 
-def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int):
+def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int,
+             controller: Controller | None = None):
   """A jitted `keys [B] -> Demonstrations` running the expert in B envs for `steps` steps.
-  An episode is frozen `hold_time` after it succeeds, or at a blow-up; `valid` marks its steps."""
-  validate(cfg)
+  An episode is frozen `hold_time` after it succeeds, or at a blow-up; `valid` marks its steps.
+
+  `controller`: another demonstrator of the task (experts/teleoperation), whose state has
+  a `phase`; default this expert.
+  """
+  ctrl = controller or SCRIPTED
+  ctrl.validate(cfg)
   scale = jnp.array([env.config.action_scale.position] * 3)
 
   def one(rng):
     rng_reset, rng_expert = jax.random.split(rng)
     state = env.reset(rng_reset)
-    expert = init(state, rng_expert, cfg)
+    expert = ctrl.init(state, rng_expert, cfg)
     home = state.obs["ee_pose"][:3]
 
     hold_steps = round(cfg.hold_time / env.config.ctrl_dt)
 
     def body(carry, _):
       state, expert, finished, succeeded, since_success = carry
-      target, next_expert = act(state.obs, expert, cfg, home, env.config.ctrl_dt)
+      target, next_expert = ctrl.act(state.obs, expert, cfg, home, env.config.ctrl_dt)
       # env targets are hand-joint offsets from home; they move at most action_scale a step
       delta = (target - home) - state.info["target"][:3]
       action = jnp.concatenate([jnp.clip(delta / scale, -1.0, 1.0), jnp.zeros(3)])
