@@ -77,7 +77,10 @@ def _command(plan: dict, out: str) -> str:
 
 def declared_shapes(env, source: sources.Source) -> dict[str, list[int]]:
   """The per-step shape of every episode key, from the env's declared observation and
-  action sizes (tactile pads gain the depth channel, see datasets/episodes.py)."""
+  action sizes (tactile pads gain the depth channel, see datasets/episodes.py), or the
+  source's own where it declares them."""
+  if source.shapes is not None:
+    return source.shapes(env)
   sizes = env.observation_size
   taxels = sizes["tactile"][1]
   shapes = {"observations/qpos": list(sizes.get("qpos", (env.mj_model.nq,))),

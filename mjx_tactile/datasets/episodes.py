@@ -16,6 +16,10 @@
          (recorded by mjx_tactile.demos also: episode_index, and hole_pos (JSON [3]) and
          tactile_fps for PegInsertion, subtasks (JSON) and flipped for the bimanual envs)
 
+ContourWipe (seed 004) adds the env's observations (depth [T, H, W] m, tactile_depth
+[T, h, w] m, proprio [T, 7]) and per-step normal_force, contact_force, contact and progress;
+its keys are listed in mjx_tactile/experts/contour_wipe.py.
+
 Two-arm envs (ZipTieInsertion, VelcroFastening) add an arm axis: ee_pose [T, 2, 7] and
 ft [T, 2, 6], left arm first; their pads are left_a, left_b, right_a, right_b.
 
@@ -79,6 +83,10 @@ SCENE_LAYOUTS = {
     "ZipTieInsertion": _BIMANUAL, "VelcroFastening": _BIMANUAL,
     "ExploratoryInsertion": {"observations/ee_pose": (7,), "observations/gripper_pose": (7,),
                              "observations/ft": (6,), "action": (6,)},
+    "ContourWipe": {"observations/qpos": (6,), "observations/ee_pose": (7,),
+                    "observations/ft": (6,), "observations/proprio": (7,),
+                    "observations/depth": (None, None), "observations/tactile_depth": (None, None),
+                    "action": (6,)},
 }
 
 

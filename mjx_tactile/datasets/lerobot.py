@@ -62,10 +62,11 @@ ROBOT_TYPE = "mjx_tactile_floating_hand"
 SCENE_TASKS = {"PegInsertion": TASK,
                "ZipTieInsertion": "turn the zip tie's teeth to the pawl and insert it",
                "VelcroFastening": "press the hook strip onto the loop strip",
-               "ExploratoryInsertion": "press and tilt the object on the hole's edge"}
+               "ExploratoryInsertion": "press and tilt the object on the hole's edge",
+               "ContourWipe": "wipe along the body part's surface keeping contact"}
 ROBOT_TYPES = {"PegInsertion": ROBOT_TYPE, "ZipTieInsertion": "mjx_tactile_bimanual_grippers",
                "VelcroFastening": "mjx_tactile_bimanual_grippers",
-               "ExploratoryInsertion": ROBOT_TYPE}
+               "ExploratoryInsertion": ROBOT_TYPE, "ContourWipe": ROBOT_TYPE}
 ARMS = ("left", "right")   # the arm axis of two-arm episodes (ee_pose [T, 2, 7], ft [T, 2, 6])
 # info.json key: per-step shapes of the vectors flattened by the export, restored on import
 VECTOR_SHAPES = "mjx_tactile/vector_shapes"

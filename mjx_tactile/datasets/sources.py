@@ -7,7 +7,7 @@ import types
 from collections.abc import Callable
 
 from mjx_tactile.datasets import recording
-from mjx_tactile.experts import bimanual, exploratory, peg_insertion
+from mjx_tactile.experts import bimanual, contour_wipe, exploratory, peg_insertion
 
 
 @dataclasses.dataclass(frozen=True)
@@ -21,6 +21,8 @@ class Source:
   has_embodiments: bool      # whether --embodiment applies (else the expert's EMBODIMENT)
   tactile_images: bool       # whether `record` writes observations/tactile_image/<pad>
   ee_z: tuple[int, ...]      # index into observations/ee_pose [T, ..., 7] of each hand's z
+  shapes: Callable | None = None   # env -> per-step shape of every key, where the env's
+                                   # observations are not the peg layout's (demos.declared_shapes)
 
 
 def _bimanual(task_name: str) -> Source:
@@ -51,6 +53,13 @@ SOURCES = {
         attrs=("episode_index", "label_mm", "direction", "shape", "motion", "collision_step",
                "baseline_step", "slipped", "sample_steps", "sensor_range", "taxel_grid"),
         has_embodiments=False, tactile_images=False, ee_z=((2,),)),
+    "ContourWipe": Source(
+        expert=contour_wipe, make_run=contour_wipe.make_run,
+        record=lambda demo, env, body, first, seed, config: (
+            contour_wipe.episodes_from_demonstrations(demo, env, first, seed, config)),
+        pads=contour_wipe.PADS, attrs=("episode_index", "part", "pose", "outcome"),
+        has_embodiments=False, tactile_images=True, ee_z=((2,),),
+        shapes=contour_wipe.declared_shapes),
 }
 
 

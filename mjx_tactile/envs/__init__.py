@@ -6,6 +6,7 @@ from ml_collections import config_dict
 
 from core import dotted
 from mjx_tactile.envs import (
+  contour_wipe,
   exploratory_insertion,
   peg_insertion,
   velcro_fastening,
@@ -18,6 +19,7 @@ _ENVS: dict[str, tuple[type, Callable[[], config_dict.ConfigDict]]] = {
     "VelcroFastening": (velcro_fastening.VelcroFastening, velcro_fastening.default_config),
     "ExploratoryInsertion": (exploratory_insertion.ExploratoryInsertion,
                              exploratory_insertion.default_config),
+    "ContourWipe": (contour_wipe.ContourWipe, contour_wipe.default_config),
 }
 
 
