@@ -22,6 +22,7 @@ BUDGETS = {
     ("ExploratoryInsertion", "cylinder"): (15, 60),
     ("ZipTieInsertion", None): (9, 20),
     ("VelcroFastening", None): (5, 20),
+    ("ContourWipe", None): (8, 16),        # only the pad collides, with the limb's capsules
 }
 
 
