@@ -53,14 +53,24 @@ def mjx_steps_per_second(env, batch: int, steps: int) -> tuple[float, float]:
   return batch * steps / best, compile_s
 
 
+def camera_setup(env) -> tuple[tuple[str, ...], tuple[int, int]]:
+  """(camera names, (height, width)) an env renders: the bimanual envs' `cameras`, or
+  ContourWipe's one tool `camera`."""
+  if "cameras" in env.config:
+    return tuple(env.camera_names), (env.config.cameras.height, env.config.cameras.width)
+  import mujoco
+  name = mujoco.mj_id2name(env.mj_model, mujoco.mjtObj.mjOBJ_CAMERA, env.camera.cam_id)
+  return (name,), (env.config.camera.height, env.config.camera.width)
+
+
 def _c_worker(args) -> tuple[int, float]:
   env_name, overrides, envs, steps = args
   import mujoco
   env = mjx_tactile.make(env_name, **overrides)
   model = env.mj_model
   substeps = int(round(env.config.ctrl_dt / model.opt.timestep))
-  cfg = env.config.cameras
-  renderer = mujoco.Renderer(model, cfg.height, cfg.width)
+  names, (height, width) = camera_setup(env)
+  renderer = mujoco.Renderer(model, height, width)
   renderer.enable_depth_rendering()
   datas = []
   for _ in range(envs):
@@ -72,7 +82,7 @@ def _c_worker(args) -> tuple[int, float]:
     for d in datas:
       for _ in range(substeps):
         mujoco.mj_step(model, d)
-      for camera in env.camera_names:
+      for camera in names:
         renderer.update_scene(d, camera=camera)
         renderer.render()
   return envs * steps, time.perf_counter() - t

@@ -160,6 +160,9 @@ def _clean_temporaries(out: str) -> None:
 
 def _check_plan_matches(plan: dict, wanted: dict, out: str, mode: str) -> None:
   differ = [k for k in FIXED if plan.get(k) != wanted[k]]
+  # datasets planned before there was a choice of demonstrator are scripted ones
+  if plan.get("demonstrator", "scripted") != wanted["demonstrator"]:
+    differ.append("demonstrator")
   if differ:
     details = ", ".join(f"{k}: dataset {plan.get(k)!r}, asked {wanted[k]!r}" for k in differ)
     raise OutError(f"--{mode} keeps the generation settings of {out} ({manifests.PLAN}), but "
@@ -236,14 +239,15 @@ def _runs(indices: list[int], batch: int):
 
 def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int, seed: int,
              overrides: dict, expert_overrides: dict, progress: bool = True,
-             replay: bool = False, mode: str = "new") -> dict:
+             replay: bool = False, mode: str = "new", demonstrator: str = "scripted") -> dict:
   """Record `episodes` expert demonstrations into `out`; returns the summary of the whole
   dataset. `mode`: 'new' (`out` absent or empty), 'overwrite', 'append' (`episodes` more,
   same settings) or 'resume' (make the missing episodes of `out`'s plan). With `replay`,
-  also replays them open loop on the robot embodiment (the embodiment gap)."""
+  also replays them open loop on the robot embodiment (the embodiment gap). `demonstrator`:
+  "scripted" or, for PegInsertion, "teleoperation" (experts/teleoperation)."""
   if mode not in MODES:
     raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-  source = sources.get(env_name)
+  source = sources.get(env_name, demonstrator)
   if source.has_embodiments:
     body = embodiments.get(body_name or "robot")
   elif body_name not in (None, source.expert.EMBODIMENT):
@@ -265,7 +269,8 @@ def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int,
   wanted = {"format": manifests.FORMAT, "env": env_name, "episodes": int(episodes),
             "embodiment": body.name, "seed": int(seed), "batch": int(batch),
             "overrides": overrides, "expert_overrides": expert_overrides,
-            "shapes": declared_shapes(env, source), "required_attrs": list(recorded_attrs)}
+            "demonstrator": demonstrator, "shapes": declared_shapes(env, source),
+            "required_attrs": list(recorded_attrs)}
   plan, missing = _prepare(out, mode, wanted)
   if not missing and os.path.exists(os.path.join(out, manifests.MANIFEST)):
     print(f"[demos] {out} is complete ({plan['episodes']} episodes); nothing to resume",
@@ -276,7 +281,8 @@ def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int,
           f"kept; making {len(missing)}", file=sys.stderr)
   steps = env.config.episode_length
   run = source.make_run(env, cfg, steps)
-  config = {"env": env.config.to_dict(), "expert": cfg.to_dict(), "embodiment": body.name}
+  config = {"env": env.config.to_dict(), "expert": cfg.to_dict(), "embodiment": body.name,
+            "demonstrator": demonstrator}
   t0 = time.perf_counter()
   bar = tqdm(total=len(missing), desc=f"demos ({body.name})", unit="ep", disable=not progress)
   try:   # closed on Ctrl-C too, so that the interruption's line comes last
@@ -398,7 +404,8 @@ def _arguments(args, parser) -> dict:
     parser.error("--append needs --episodes, the number of episodes to add")
   return dict(env_name=given("env", "PegInsertion"), episodes=episodes,
               body_name=given("embodiment", None), out=args.out, batch=given("batch", 16),
-              seed=given("seed", 0), overrides=overrides, expert_overrides=expert_overrides)
+              seed=given("seed", 0), overrides=overrides, expert_overrides=expert_overrides,
+              demonstrator=given("demonstrator", "scripted"))
 
 
 def _run(args, parser) -> int:
@@ -441,6 +448,9 @@ def main(argv=None) -> int:
   parser.add_argument("--env", choices=sorted(sources.SOURCES), help="default PegInsertion")
   parser.add_argument("--episodes", type=int,
                       help="episodes to record (default 16); with --append, episodes to add")
+  parser.add_argument("--demonstrator", choices=sources.DEMONSTRATORS,
+                      help="PegInsertion: scripted (default) or teleoperation, a simulated "
+                           "person whose demonstrations never repeat")
   parser.add_argument("--embodiment", choices=sorted(embodiments.EMBODIMENTS),
                       help="PegInsertion only; default robot")
   parser.add_argument("--out", help="dataset directory to write")

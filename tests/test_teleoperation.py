@@ -1,33 +1,58 @@
-"""The simulated teleoperator (experts/teleoperation): varied, yet successful (issue 57)."""
+"""The simulated teleoperator (experts/teleoperation) recorded through mjx_tactile.demos:
+varied, yet successful (issue 57)."""
 
-import jax
 import numpy as np
 import pytest
 from ml_collections import config_dict
 
-import mjx_tactile
+from mjx_tactile import demos
+from mjx_tactile.datasets import episodes as ep
+from mjx_tactile.datasets import manifest
 from mjx_tactile.experts import teleoperation as teleop
 
 EPISODES = 10
 
 
 @pytest.fixture(scope="module")
-def demonstrations():
-  env = mjx_tactile.make("PegInsertion")
-  run = teleop.make_run(env, teleop.default_config(), env.config.episode_length)
-  return jax.device_get(run(teleop.episode_keys(0, 0, EPISODES)))
+def dataset(tmp_path_factory):
+  out = str(tmp_path_factory.mktemp("teleop") / "data")
+  summary = demos.generate("PegInsertion", EPISODES, "robot", out, batch=EPISODES, seed=0,
+                           overrides={}, expert_overrides={}, progress=False,
+                           demonstrator="teleoperation")
+  return out, summary
 
 
 @pytest.mark.slow
-def test_no_two_demonstrations_share_an_action_sequence_yet_they_succeed(demonstrations):
-  demo = demonstrations
-  assert demo.success.mean() >= 0.9, demo.success
-  actions = np.asarray(demo.action)                                 # [T, B, 6]
+def test_no_two_demonstrations_share_an_action_sequence_yet_they_succeed(dataset):
+  out, summary = dataset
+  assert manifest.validate_dataset(out) == []
+  episodes = [ep.read_episode(p) for p in ep.episode_files(out)]
+  assert len(episodes) == EPISODES
+  assert np.mean([attrs["success"] for _, attrs in episodes]) >= 0.9
+  assert summary["success_rate"] >= 0.9
+  actions = [arrays["action"] for arrays, _ in episodes]
   for i in range(EPISODES):
     for j in range(i + 1, EPISODES):
-      n = min(demo.length[i], demo.length[j])
-      assert not np.allclose(actions[:n, i], actions[:n, j], atol=1e-3), (i, j)
-  assert len(set(demo.length.tolist())) > EPISODES // 2   # the operators' pace differs
+      n = min(len(actions[i]), len(actions[j]))
+      assert not np.allclose(actions[i][:n], actions[j][:n], atol=1e-3), (i, j)
+  assert len({len(a) for a in actions}) > EPISODES // 2   # the operators' pace differs
+  assert all(attrs["config"]["demonstrator"] == "teleoperation" for _, attrs in episodes)
+
+
+@pytest.mark.slow
+def test_appending_with_the_other_demonstrator_is_refused_by_name(dataset):
+  out, _ = dataset
+  with pytest.raises(demos.OutError, match="demonstrator: dataset 'teleoperation', asked "
+                                           "'scripted'"):
+    demos.generate("PegInsertion", 2, "robot", out, batch=EPISODES, seed=0, overrides={},
+                   expert_overrides={}, progress=False, mode="append")
+
+
+def test_teleoperation_is_refused_for_other_envs():
+  with pytest.raises(ValueError, match="records PegInsertion only"):
+    demos.generate("ZipTieInsertion", 1, None, "/nonexistent/x", batch=1, seed=0,
+                   overrides={}, expert_overrides={}, progress=False,
+                   demonstrator="teleoperation")
 
 
 @pytest.mark.parametrize("field,value,message", [

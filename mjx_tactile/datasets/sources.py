@@ -7,7 +7,7 @@ import types
 from collections.abc import Callable
 
 from mjx_tactile.datasets import recording
-from mjx_tactile.experts import bimanual, contour_wipe, exploratory, peg_insertion
+from mjx_tactile.experts import bimanual, contour_wipe, exploratory, peg_insertion, teleoperation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,7 +63,21 @@ SOURCES = {
 }
 
 
-def get(env_name: str) -> Source:
+# PegInsertion's other demonstrator: the scripted strategy done as a person would, varied
+# per episode (experts/teleoperation); "scripted" is SOURCES' expert
+DEMONSTRATORS = ("scripted", "teleoperation")
+TELEOPERATION = dataclasses.replace(SOURCES["PegInsertion"], expert=teleoperation,
+                                    make_run=teleoperation.make_run)
+
+
+def get(env_name: str, demonstrator: str = "scripted") -> Source:
   if env_name not in SOURCES:
     raise ValueError(f"no scripted expert records {env_name!r}; envs with one: {sorted(SOURCES)}")
+  if demonstrator not in DEMONSTRATORS:
+    raise ValueError(f"unknown demonstrator {demonstrator!r}; valid: {', '.join(DEMONSTRATORS)}")
+  if demonstrator == "teleoperation":
+    if env_name != "PegInsertion":
+      raise ValueError(f"--demonstrator teleoperation records PegInsertion only, not "
+                       f"{env_name}")
+    return TELEOPERATION
   return SOURCES[env_name]
