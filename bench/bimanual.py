@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 import mjx_tactile
-from train import headless_gl
+from core import headless_gl
 
 
 def _device() -> str:

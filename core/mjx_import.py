@@ -5,12 +5,17 @@ mujoco-mjx 3.17 probes for warp on import and prints "Failed to import warp: ...
 cannot be carried to the lent GPUs), so those lines are noise in every CLI. The packages
 whose modules are entry points (mjx_tactile, tasks, train, bench) call
 `import_mjx_quietly` first. Any other line the import prints is passed on.
+
+Importing mujoco also fixes its GL backend, so MUJOCO_GL is chosen first (core.headless_gl:
+EGL where libEGL loads, else rendering off, unless the user set it).
 """
 
 import contextlib
 import importlib
 import io
 import sys
+
+from core import headless_gl
 
 WARP_PROBE = ("Failed to import warp:", "Failed to import mujoco_warp:")
 
@@ -29,4 +34,5 @@ def import_quietly(module: str, dropped: tuple[str, ...]) -> None:
 
 
 def import_mjx_quietly() -> None:
+  headless_gl.choose_mujoco_gl()
   import_quietly("mujoco.mjx", WARP_PROBE)

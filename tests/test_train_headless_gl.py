@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from train import headless_gl, residual_report
+from core import headless_gl
+from train import residual_report
 
 
 def _no_egl(name):
@@ -41,7 +42,7 @@ _RENDER_SCRIPT = """
 import json, sys
 import numpy as np
 from PIL import Image
-from train import headless_gl
+from core import headless_gl
 assert headless_gl.choose_mujoco_gl() == "egl"
 from ml_collections import config_dict
 from mjx_tactile import envs

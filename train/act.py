@@ -16,7 +16,7 @@ the same command resumes exactly; a finished variant is only re-reported.
 import os
 import time
 
-from train import headless_gl
+from core import headless_gl
 
 headless_gl.choose_mujoco_gl()   # before mujoco is imported: the report renders a video
 

@@ -5,7 +5,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from train import headless_gl
+from core import headless_gl
 
 
 def disabled() -> str | None:

@@ -18,7 +18,7 @@ is only re-reported.
 import os
 import time
 
-from train import headless_gl
+from core import headless_gl
 
 headless_gl.choose_mujoco_gl()   # before mujoco is imported: the report renders a video
 
