@@ -137,6 +137,7 @@ def straight_run(tmp_path_factory, dataset):
   return config, path
 
 
+@pytest.mark.slow   # `straight_run` trains for ~36 s on CPU
 def test_training_writes_a_supervised_run_and_a_report(straight_run):
   config, path = straight_run
   assert path == os.path.join(config.workdir, "report.md")
@@ -149,6 +150,7 @@ def test_training_writes_a_supervised_run_and_a_report(straight_run):
   assert os.path.exists(os.path.join(config.workdir, "report.png"))
 
 
+@pytest.mark.slow   # `straight_run` trains for ~36 s on CPU
 def test_an_interrupted_and_resumed_run_equals_an_uninterrupted_one(tmp_path, straight_run):
   config, _ = straight_run
   resumed = tiny_config(tmp_path, config.data_dir, steps=2)

@@ -119,6 +119,7 @@ def test_an_unknown_study_on_the_command_line_is_one_line(tmp_path):
       "(--debug shows the traceback)"]
 
 
+@pytest.mark.slow   # ~22 s on CPU (the not-slow subset's 3-minute budget)
 def test_the_train_step_learns_a_learnable_offset():
   data = fx.samples(n=48)
   config = estimation.model_config("conv3d_ts", fx.tiny_config("unused").model_overrides)

@@ -197,6 +197,7 @@ def same(a: gmm.GMM, b: gmm.GMM, index=...) -> bool:
   return all(np.allclose(x[index], y[index], atol=1e-6) for x, y in zip(a, b))
 
 
+@pytest.mark.slow   # the `runs` program compiles in ~16 s on CPU
 def test_prediction_t_sees_frames_up_to_t_only(runs):
   out = runs[0]
   assert same(out["frame1"], out["base"], (0, 0))          # a later frame: unchanged
@@ -206,6 +207,7 @@ def test_prediction_t_sees_frames_up_to_t_only(runs):
   assert same(out["frame1"], out["base"], 1)               # other sequences: unchanged
 
 
+@pytest.mark.slow   # the `runs` program compiles in ~16 s on CPU
 def test_padded_frames_are_invisible_and_out_of_the_loss(runs):
   out, losses = runs[0], runs[1]
   assert same(out["padded_frame"], out["base"], (1, slice(1, None)))
@@ -236,6 +238,7 @@ def test_adam_steps_lower_the_loss(batch):
   assert np.isfinite(after) and after < before - 0.1
 
 
+@pytest.mark.slow   # the `runs` program compiles in ~16 s on CPU
 def test_ablations_ignore_the_dropped_modality(runs):
   ablations = runs[2]
   assert same(ablations["no_depth"]["depth"], ablations["no_depth"]["base"])
