@@ -23,12 +23,13 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from brax.envs.base import Env, State
+from brax.envs.base import State
 from ml_collections import config_dict
 from mujoco import mjx
 
 from core.trees import tree_where
 from mjx_tactile import cameras, tactile
+from mjx_tactile.envs import mjx_env
 from mjx_tactile.scenes import bimanual as rig
 
 CAMERA_NAMES = rig.CAMERAS
@@ -95,7 +96,7 @@ def camera_names(cfg) -> tuple[str, ...]:
   return tuple(n.strip() for n in cfg.cameras.names.split(",") if n.strip())
 
 
-class BimanualEnv(Env):
+class BimanualEnv(mjx_env.MjxEnv):
   """Brax-compatible base. A task subclass sets `_scene`, `SUBTASKS` and implements
   `_initial_qpos` and `_subtask_conditions`."""
 
@@ -146,30 +147,6 @@ class BimanualEnv(Env):
   @property
   def action_size(self) -> int:
     return 14
-
-  @property
-  def backend(self) -> str:
-    return "mjx"
-
-  @property
-  def mj_model(self) -> mujoco.MjModel:
-    return self._mj_model
-
-  @property
-  def mjx_model(self) -> mjx.Model:
-    return self._mjx_model
-
-  @property
-  def config(self) -> config_dict.ConfigDict:
-    return self._config
-
-  @property
-  def tactile_sensors(self) -> tactile.TactileSensors:
-    return self._sensors
-
-  @property
-  def n_substeps(self) -> int:
-    return self._n_substeps
 
   @property
   def camera_names(self) -> tuple[str, ...]:

@@ -31,13 +31,14 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from brax.envs.base import Env, State
+from brax.envs.base import State
 from ml_collections import config_dict
 from mujoco import mjx
 
 from core.numerics import safe_norm
 from core.trees import tree_where
 from mjx_tactile import cameras, mjx_internals, tactile
+from mjx_tactile.envs import mjx_env
 from mjx_tactile.scenes import contour_wipe as scene
 
 OUTCOMES = ("completed", "partially_bathed", "failed")   # seed 004 IV-B
@@ -302,7 +303,7 @@ def ray_capsules(origin: jax.Array, direction: jax.Array, start: jax.Array, end:
   return t[k], normal / safe_norm(normal)
 
 
-class ContourWipe(Env):
+class ContourWipe(mjx_env.MjxEnv):
   """Brax-compatible env: `reset(rng) -> State`, `step(state, action) -> State`."""
 
   def __init__(self, config: config_dict.ConfigDict | None = None):
@@ -353,32 +354,8 @@ class ContourWipe(Env):
     return 6
 
   @property
-  def backend(self) -> str:
-    return "mjx"
-
-  @property
-  def mj_model(self) -> mujoco.MjModel:
-    return self._mj_model
-
-  @property
-  def mjx_model(self) -> mjx.Model:
-    return self._mjx_model
-
-  @property
-  def config(self) -> config_dict.ConfigDict:
-    return self._config
-
-  @property
-  def tactile_sensors(self) -> tactile.TactileSensors:
-    return self._sensors
-
-  @property
   def camera(self) -> cameras.RayCamera:
     return self._camera
-
-  @property
-  def n_substeps(self) -> int:
-    return self._n_substeps
 
   @property
   def hand_body(self) -> int:

@@ -13,12 +13,13 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from brax.envs.base import Env, State
+from brax.envs.base import State
 from ml_collections import config_dict
 from mujoco import mjx
 
 from core.trees import tree_where
 from mjx_tactile import audio, mjx_internals, tactile
+from mjx_tactile.envs import mjx_env
 from mjx_tactile.scenes import peg_insertion as scene
 
 # randomization fields that reset() also takes as runtime values (the rest shape the scene)
@@ -122,7 +123,7 @@ def _quat_axis_angle(axis: jax.Array, angle: jax.Array) -> jax.Array:
   return jnp.concatenate([jnp.cos(angle / 2)[None], jnp.sin(angle / 2) * axis])
 
 
-class PegInsertion(Env):
+class PegInsertion(mjx_env.MjxEnv):
   """Brax-compatible env: `reset(rng) -> State`, `step(state, action) -> State`."""
   default_config = staticmethod(default_config)
   validate_config = staticmethod(_validate)   # subclasses with other fields replace both
@@ -181,30 +182,6 @@ class PegInsertion(Env):
   @property
   def action_size(self) -> int:
     return 6
-
-  @property
-  def backend(self) -> str:
-    return "mjx"
-
-  @property
-  def mj_model(self) -> mujoco.MjModel:
-    return self._mj_model
-
-  @property
-  def mjx_model(self) -> mjx.Model:
-    return self._mjx_model
-
-  @property
-  def config(self) -> config_dict.ConfigDict:
-    return self._config
-
-  @property
-  def tactile_sensors(self) -> tactile.TactileSensors:
-    return self._sensors
-
-  @property
-  def n_substeps(self) -> int:
-    return self._n_substeps
 
   def reset(self, rng: jax.Array, randomization: dict | None = None) -> State:
     """A fresh episode. `randomization` optionally replaces config values of
