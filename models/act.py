@@ -24,9 +24,9 @@ The model follows ACT's code and LeRobot's ACT:
 Loss (`act_loss`): L1 over the chunk's valid steps, weighted uniformly (ACT) or by EDL's
 u_i (seed 003, eq. 1-2), plus kl_weight (10) times KL(q(z | x) || N(0, I)) in closed form.
 
-Rollout: `TemporalEnsembler` holds a ring buffer of the last n chunks per env and turns
-the chunk predicted at every step into one action, by ACT's temporal ensemble, TPE, or
-open-loop chunks (no ensemble: seed 003's "W/O TPE").
+Rollout: `TemporalEnsembler` holds a ring buffer of the last n chunks (TPE: span) per env
+and turns the chunk predicted at every step into one action, by ACT's temporal ensemble,
+TPE, or open-loop chunks (no ensemble: seed 003's "W/O TPE").
 
 Images: uint8 [0, 255] or float [0, 1], normalised here to [-1, 1]. ACT's ImageNet
 mean/std serve its pretrained weights, which a from-scratch backbone does not have.
@@ -395,8 +395,10 @@ def tpe_weights(num: int, d, span: int) -> jax.Array:
 
 @struct.dataclass
 class EnsembleState:
-  # [B, n, n, A] ring buffer: slot s holds the chunk predicted at the latest step t with
-  # t mod n = s; after a reset, slots older than the steps taken are ignored
+  # [B, S, S, A] ring buffer of S slots (n, or TPE's span): slot s holds the first S
+  # actions of the chunk predicted at the latest step t with t mod S = s (a chunk is read
+  # only at its age, which stays below S); after a reset, slots older than the steps taken
+  # are ignored
   chunks: jax.Array
   step: jax.Array     # [B] int32 steps taken since each env's reset
 
@@ -423,9 +425,15 @@ class TemporalEnsembler:
       raise ValueError(f"tpe_span must be in [1, chunk_size={self.chunk_size}], "
                        f"got {self.tpe_span}")
 
+  @property
+  def slots(self) -> int:
+    """S: the chunks kept. TPE reads only the newest `span`; ACT's ensemble and open-loop
+    execution read up to n."""
+    return self.tpe_span if self.kind == "tpe" else self.chunk_size
+
   def init(self, batch: int, action_dim: int, dtype=jnp.float32) -> EnsembleState:
-    n = self.chunk_size
-    return EnsembleState(chunks=jnp.zeros((batch, n, n, action_dim), dtype),
+    s = self.slots
+    return EnsembleState(chunks=jnp.zeros((batch, s, s, action_dim), dtype),
                          step=jnp.zeros((batch,), jnp.int32))
 
   def reset(self, state: EnsembleState, done: jax.Array) -> EnsembleState:
@@ -435,22 +443,22 @@ class TemporalEnsembler:
   def step(self, state: EnsembleState,
            new_chunk: jax.Array) -> tuple[EnsembleState, jax.Array]:
     """(state, action [B, A]) after the chunk [B, n, A] predicted at this step."""
-    n = self.chunk_size
+    n, s = self.chunk_size, self.slots
     b = new_chunk.shape[0]
     t = state.step                                                         # [B]
-    chunks = state.chunks.at[jnp.arange(b), t % n].set(new_chunk.astype(state.chunks.dtype))
-    age = (t[:, None] - jnp.arange(n)[None]) % n                           # [B, n] per slot
+    chunks = state.chunks.at[jnp.arange(b), t % s].set(
+        new_chunk[:, :s].astype(state.chunks.dtype))
+    age = (t[:, None] - jnp.arange(s)[None]) % s                           # [B, S] per slot
     counted = age <= t[:, None]
     predictions = jnp.take_along_axis(chunks, age[:, :, None, None], axis=2)[:, :, 0]
     if self.kind == "act":
       logits = self.act_m * age
-    elif self.kind == "tpe":
+    elif self.kind == "tpe":   # the S = span newest chunks, all counted
       logits = -self.tpe_d * age
-      counted &= age < self.tpe_span
     else:   # "none": the chunk predicted at the last t with t mod n = 0
       logits = jnp.zeros(age.shape)
       counted &= age == (t % n)[:, None]
-    weights = _ensemble_softmax(logits.astype(jnp.float32), counted)          # [B, n]
+    weights = _ensemble_softmax(logits.astype(jnp.float32), counted)          # [B, S]
     action = jnp.einsum("bs,bsa->ba", weights, predictions.astype(jnp.float32))
     return EnsembleState(chunks=chunks, step=t + 1), action
 

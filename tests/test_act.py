@@ -235,6 +235,9 @@ def test_ensembler_under_jit_and_vmap_equals_a_numpy_loop():
                               np_ensemble(kind, chunks[seed, reset_at:, 1], m, d, span)])
       np.testing.assert_allclose(actions[seed, :, 0], want0, rtol=1e-5, atol=1e-6)
       np.testing.assert_allclose(actions[seed, :, 1], want1, rtol=1e-5, atol=1e-6)
+  # TPE keeps only its span: [B, span, span, A], not ACT's [B, n, n, A]
+  assert ensemblers[1].init(2, A).chunks.shape == (2, span, span, A)
+  assert ensemblers[0].init(2, A).chunks.shape == (2, n, n, A)
 
 
 def test_tpe_follows_a_strategy_switch_within_its_span_while_acts_ensemble_lags():
