@@ -7,8 +7,10 @@ C MuJoCo doing the same work on all cores.
 MJX: env steps/s of `jit(vmap(env.step))` over B envs from reset states, with the four
 pads and the three depth cameras, and again with the cameras off (their share of the
 step). C MuJoCo: one process per core, each stepping its envs through the same policy
-step (the env's physics substeps, with MuJoCo's own <tactile> sensors) and rendering each
-camera's depth at the same size with `mujoco.Renderer`. Both hold the hands at home.
+step (the env's physics substeps, MuJoCo's own <tactile> sensors computed on the last one,
+as the env reads its pads once per step; before 2026-12-22's session 50 on every one) and
+rendering each camera's depth at the same size with `mujoco.Renderer`. Both hold the
+hands at home.
 """
 
 import argparse
@@ -77,11 +79,18 @@ def _c_worker(args) -> tuple[int, float]:
     d = mujoco.MjData(model)
     mujoco.mj_forward(model, d)
     datas.append(d)
+  sensors_off = model.opt.disableflags | mujoco.mjtDisableBit.mjDSBL_SENSOR
+  sensors_on = model.opt.disableflags
   t = time.perf_counter()
   for _ in range(steps):
     for d in datas:
-      for _ in range(substeps):
+      # the env reads its pads once per env step: C computes its sensors on the last
+      # physics step only, as the MJX env does its proxy
+      model.opt.disableflags = sensors_off
+      for _ in range(substeps - 1):
         mujoco.mj_step(model, d)
+      model.opt.disableflags = sensors_on
+      mujoco.mj_step(model, d)
       for camera in names:
         renderer.update_scene(d, camera=camera)
         renderer.render()
