@@ -10,9 +10,9 @@ Each model's run directory (`workdir`, or `workdir/<model>` with `models`) is a
 train.supervised one (config.json, metrics.csv, TensorBoard, latest and best checkpoints,
 preprocessing.npz with the proprio and action scaling), plus evaluation.json (per part:
 Completed / Partially bathed / Failed with 95% Wilson intervals, force statistics and
-trace). `workdir/report.md` (train.vttb_report) compares the models, with fig5.png,
-fig7.png and episodes.gif. Rerunning the same command resumes exactly; a finished model
-is only re-reported.
+trace; redone when the `evaluate` settings change). `workdir/report.md` (train.vttb_report)
+compares the models, with fig5.png, fig7.png and episodes.gif. Rerunning the same command
+resumes exactly; a finished model is only re-reported.
 """
 
 import os
@@ -158,11 +158,14 @@ def train_model(config: config_dict.ConfigDict, name: str, workdir: str,
                        validate=lambda s: val_loss(s.params), job="vttb", desc=f"vttb {name}",
                        progress=progress, started=t0)
   path = os.path.join(workdir, EVALUATION)
-  if os.path.exists(path):
-    evaluation = files.read_json(path)
+  settings = {**config.evaluate.to_dict(), "seed": config.seed}
+  saved = files.read_json(path) if os.path.exists(path) else None
+  if saved is not None and saved.get("settings") == settings:
+    evaluation = saved              # a rerun with the same evaluation only re-reports
   elif config.evaluate.trials:
     _, restored = supervised.restore_checkpoint(workdir, config.evaluate.checkpoint)
-    evaluation = evaluate(config, name, restored["params"], norm, workdir)
+    evaluation = {**evaluate(config, name, restored["params"], norm, workdir),
+                  "settings": settings}
     run.write_json(EVALUATION, evaluation)
   else:
     evaluation = None
