@@ -9,9 +9,9 @@ the pad's depth difference over `tactile_max_depth` in [-1, 1] [.., h, w, 1]; pr
 `stride` recorded actions, datasets/histories.py) zero-centred and scaled into [-1, 1]
 across the training data (seed 004, III-C.2).
 
-The live policy acts at the training's stride: every `stride` env steps it adds the frame
-to its history of T, predicts, and spreads the predicted action over the next `stride`
-steps (each step 1 / stride of it, as the recorded steps summed to it).
+The live policy predicts every env step from the frames at the training's stride before
+it (the sample of that step, exactly as training builds it) and applies 1 / stride of the
+predicted action, as the `stride` recorded steps summed to it.
 """
 
 from collections.abc import Mapping
@@ -80,55 +80,53 @@ def training_batch(data: histories.HistoryData, indices: np.ndarray, history: in
 
 @struct.dataclass
 class PolicyState:
-  """The live policy's history of its last T frames (oldest first) and its held action."""
-  depth: jax.Array        # [T, H, W] m
-  tactile: jax.Array      # [T, h, w] m
-  proprio: jax.Array      # [T, 7]
-  frames: jax.Array       # [] int32 frames seen so far
-  step: jax.Array         # [] int32 env steps so far
-  action: jax.Array       # [6] the env action held until the next prediction
+  """The live policy's last (T - 1) stride + 1 frames, oldest first."""
+  depth: jax.Array        # [F, H, W] m
+  tactile: jax.Array      # [F, h, w] m
+  proprio: jax.Array      # [F, 7]
+  frames: jax.Array       # [] int32 frames seen since the reset
 
 
 def make_policy(env: contour_wipe.ContourWipe, model_name: str,
                 model_config: config_dict.ConfigDict, norm: Normalization, stride: int,
                 tactile_max_depth: float):
   """(policy_init(params) -> PolicyState, policy(params, obs, PolicyState) -> (action [6],
-  PolicyState)) for one env, predicting every `stride` steps from the last T frames."""
+  PolicyState)) for one env. Every step the model sees the frames t - (T - 1 - j) stride,
+  j = 0..T-1, exactly as training_batch builds the sample of step t (those before the
+  episode padded), and the env gets 1/stride of the predicted action: the model predicts
+  what `stride` recorded steps commanded together."""
   history = model_config.history
+  kept = (history - 1) * stride + 1
   sizes = env.observation_size
   max_depth = env.config.camera.max_depth
+  picked = np.arange(history) * stride                       # [T] into the kept frames
 
   def init(params):
     del params
-    return PolicyState(depth=jnp.zeros((history, *sizes["depth"])),
-                       tactile=jnp.zeros((history, *sizes["tactile"])),
-                       proprio=jnp.zeros((history, 7)), frames=jnp.zeros((), jnp.int32),
-                       step=jnp.zeros((), jnp.int32), action=jnp.zeros(6))
+    return PolicyState(depth=jnp.zeros((kept, *sizes["depth"])),
+                       tactile=jnp.zeros((kept, *sizes["tactile"])),
+                       proprio=jnp.zeros((kept, 7)), frames=jnp.zeros((), jnp.int32))
 
   def push(buffer, frame, first):
     # before the first frame every slot holds it, as the training pads with the first step
     rolled = jnp.concatenate([buffer[1:], frame[None]])
     return jnp.where(first, jnp.broadcast_to(frame, buffer.shape), rolled)
 
-  def predict(params, state: PolicyState, obs):
+  def policy(params, obs, state: PolicyState):
     first = state.frames == 0
-    depth = push(state.depth, obs["depth"], first)
-    tac = push(state.tactile, obs["tactile"], first)
-    proprio = push(state.proprio, obs["proprio"], first)
-    frames = state.frames + 1
-    batch = model_inputs(depth[None], tac[None], proprio[None], max_depth, tactile_max_depth,
-                         norm)
-    batch["step_is_pad"] = (jnp.arange(history) < history - frames)[None]
+    state = PolicyState(depth=push(state.depth, obs["depth"], first),
+                        tactile=push(state.tactile, obs["tactile"], first),
+                        proprio=push(state.proprio, obs["proprio"], first),
+                        frames=state.frames + 1)
+    batch = model_inputs(state.depth[picked][None], state.tactile[picked][None],
+                         state.proprio[picked][None], max_depth, tactile_max_depth, norm)
+    # frame j is t - (T - 1 - j) stride: before the episode where that is < 0
+    batch["step_is_pad"] = ((history - 1 - np.arange(history)) * stride
+                            > state.frames - 1)[None]
     y = vttb_registry.policy_action(params, batch, jax.random.PRNGKey(0), model_name,
                                     model_config)[0]
     action = jnp.clip((y * norm.action_scale + norm.action_center) / stride, -1.0, 1.0)
-    return state.replace(depth=depth, tactile=tac, proprio=proprio, frames=frames,
-                         action=action)
-
-  def policy(params, obs, state: PolicyState):
-    state = jax.lax.cond(state.step % stride == 0, lambda s: predict(params, s, obs),
-                         lambda s: s, state)
-    return state.action, state.replace(step=state.step + 1)
+    return action, state
 
   return init, policy
 

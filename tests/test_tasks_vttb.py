@@ -79,11 +79,11 @@ def tiny_model_config():
   return config
 
 
-def test_live_policy_feeds_the_model_what_training_does_every_stride_steps(
+def test_live_policy_feeds_the_model_what_training_does_at_every_step(
     monkeypatch, tiny_model_config):
-  """The episode's recorded observations, replayed as live ones, give the model the same
-  batch at steps 0, s, 2s, ... as training_batch builds for those steps, and the env gets
-  1/s of the predicted (de-normalised) action on each of the s steps it is held."""
+  """The episode's recorded observations, replayed as live ones, give the model at every
+  step t the batch training_batch builds for step t (frames t - (T - 1 - j) s, those
+  before the episode padded), and the env gets 1/s of the de-normalised prediction."""
   data = history_data()
   stride, history = 2, tiny_model_config.history
   norm = vttb.Normalization.from_arrays(vttb.statistics(data, stride))
@@ -100,28 +100,27 @@ def test_live_policy_feeds_the_model_what_training_does_every_stride_steps(
       config=types.SimpleNamespace(camera=types.SimpleNamespace(max_depth=0.5)))
   init, policy = vttb.make_policy(env, "vttb", tiny_model_config, norm, stride, 2e-3)
   state = init(None)
-  start, length = 0, LENGTHS[0]
+  length = LENGTHS[0]
   actions = []
   with jax.disable_jit():   # the fake model records its inputs as concrete arrays
     for t in range(length):
       obs = {"depth": data.depth[t], "tactile": data.tactile[t], "proprio": data.proprio[t]}
       action, state = policy(None, obs, state)
       actions.append(np.asarray(action))
-  queried = list(range(start, length, stride))
-  assert len(seen) == len(queried)
-  for live, t in zip(seen, queried):
+  assert len(seen) == length
+  for t, live in enumerate(seen):
     want = vttb.training_batch(data, np.array([t]), history, stride, 0.5, 2e-3, norm)
+    np.testing.assert_array_equal(live["step_is_pad"], np.asarray(want["step_is_pad"]))
+    valid = ~np.asarray(want["step_is_pad"])[0]
     for key in ("depth", "tactile", "proprio"):
-      valid = ~np.asarray(want["step_is_pad"])[0]
       np.testing.assert_allclose(live[key][0][valid], np.asarray(want[key])[0][valid],
                                  rtol=1e-6, atol=1e-7)
-    np.testing.assert_array_equal(live["step_is_pad"], np.asarray(want["step_is_pad"]))
-  for k, t in enumerate(queried):
-    y = np.tanh(np.sum(seen[k]["proprio"][0, -1, :6]))
-    want = np.clip((y * np.asarray(norm.action_scale) + np.asarray(norm.action_center))
-                   / stride, -1, 1)
-    for held in range(t, min(t + stride, length)):
-      np.testing.assert_allclose(actions[held], want, rtol=1e-5, atol=1e-6)
+    y = np.tanh(np.sum(live["proprio"][0, -1, :6]))
+    expected = np.clip((y * np.asarray(norm.action_scale) + np.asarray(norm.action_center))
+                       / stride, -1, 1)
+    np.testing.assert_allclose(actions[t], expected, rtol=1e-5, atol=1e-6)
+  assert np.asarray(seen[0]["step_is_pad"])[0].tolist() == [True, True, False]
+  assert np.asarray(seen[4]["step_is_pad"])[0].tolist() == [False, False, False]
 
 
 def test_summarise_counts_outcomes_and_live_in_contact_force():
