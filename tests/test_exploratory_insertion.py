@@ -161,3 +161,30 @@ def test_a_dataset_of_two_motions_is_refused(tmp_path, dataset):
         f.attrs["motion"] = "press"
   with pytest.raises(ValueError, match="one dataset, one motion"):
     exploration.load_samples(str(mixed))
+
+
+def test_object_groups_name_each_size_and_mass_and_build_their_scenes(monkeypatch, tmp_path):
+  groups = exploration.object_groups(["cube", "cylinder"], sizes=(0.014, 0.025),
+                                     density_factors=(1, 3))
+  names = [name for name, _ in groups]
+  assert names == ["cube_14mm_x1", "cube_14mm_x3", "cube_25mm_x1", "cube_25mm_x3",
+                   "cylinder_14mm_x1", "cylinder_14mm_x3", "cylinder_25mm_x1",
+                   "cylinder_25mm_x3"]
+  overrides = dict(groups)["cylinder_25mm_x3"]
+  assert overrides == {"scene.peg_shape": "cylinder", "scene.peg_size": 0.025,
+                       "scene.shaft_density": 3 * 7800.0}
+  env = mjx_tactile.make("ExploratoryInsertion", **overrides)   # the scene builds
+  assert env.config.scene.peg_size == 0.025
+  assert exploration.object_groups(["hexagonal"]) == [("hexagonal",
+                                                       {"scene.peg_shape": "hexagonal"})]
+  calls = []
+  monkeypatch.setattr(exploration.demos, "generate",
+                      lambda *args, **kwargs: calls.append(args) or {"seconds": 0.0})
+  exploration.generate(str(tmp_path), 3, ["press"], ["cube"], 3, 10, {}, {}, sizes=(0.014,),
+                       density_factors=(1, 3))
+  assert [(os.path.relpath(c[3], tmp_path), c[5], c[6]["scene.shaft_density"]) for c in calls] == [
+      ("press/cube_14mm_x1", 10, 7800.0), ("press/cube_14mm_x3", 11, 23400.0)]
+  with pytest.raises(ValueError, match="object sizes must be in"):
+    exploration.object_groups(["cube"], sizes=(0.1,))
+  with pytest.raises(ValueError, match="density factors must be in"):
+    exploration.object_groups(["cube"], density_factors=(50,))

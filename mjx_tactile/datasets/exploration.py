@@ -4,7 +4,8 @@
       [--motions press_tilt press] [--shapes cube cylinder elliptic hexagonal] [--batch 500]
 
 records `episodes` trials per shape and motion through `mjx_tactile.demos` (the seed's
-~2000: 4 shapes x ~500) into `<out>/<motion>/<shape>/`, each an ordinary dataset
+~2000: 4 shapes x ~500) into `<out>/<motion>/<shape>/` (`--sizes`, `--density-factors`:
+each shape also at other sizes and masses, `<shape>_<size>mm_x<factor>/`), each an ordinary dataset
 directory (manifest, `--validate`, `--lerobot` all work on it). `load_samples(<out>/<motion>)`
 gathers every shape's samples: the `sample_steps` steps from the collision on, minus the
 baseline before the insertion, scaled to [-1, 1] by the sensor range
@@ -83,14 +84,43 @@ def load_samples(directory: str) -> Samples:
                  skipped=skipped)
 
 
-def generate(out: str, episodes: int, motions, shapes, batch: int, seed: int,
-             overrides: dict, expert_overrides: dict, mode: str = "new",
-             progress: bool = True) -> dict:
-  """Record `episodes` per (motion, shape) into `out/<motion>/<shape>`; returns the
-  summaries by "<motion>/<shape>". Shapes take distinct seeds, so their offsets differ."""
+def object_groups(shapes, sizes=(), density_factors=()) -> list[tuple[str, dict]]:
+  """(directory name, scene overrides) of every training object: each shape at each size
+  (m; none: the scene's) and shaft density factor (none: the scene's density), named
+  `<shape>`, `<shape>_<size>mm`, `<shape>_x<factor>` or `<shape>_<size>mm_x<factor>`.
+  Each is its own compile (the geometry is baked into the program)."""
   for name in shapes:
     if name not in scene.PEG_SHAPES:
       raise ValueError(f"shape {name!r} is not one of {scene.PEG_SHAPES}")
+  for size in sizes:
+    if not 0.005 <= size <= 0.04:
+      raise ValueError(f"object sizes must be in [0.005, 0.04] m, got {size}")
+  for factor in density_factors:
+    if not 0.1 <= factor <= 10:
+      raise ValueError(f"density factors must be in [0.1, 10], got {factor}")
+  density = scene.default_config().shaft_density
+  groups = []
+  for name in shapes:
+    for size in sizes or (None,):
+      for factor in density_factors or (None,):
+        label, scene_overrides = name, {"scene.peg_shape": name}
+        if size is not None:
+          label += f"_{size * 1e3:g}mm"
+          scene_overrides["scene.peg_size"] = float(size)
+        if factor is not None:
+          label += f"_x{factor:g}"
+          scene_overrides["scene.shaft_density"] = float(density * factor)
+        groups.append((label, scene_overrides))
+  return groups
+
+
+def generate(out: str, episodes: int, motions, shapes, batch: int, seed: int,
+             overrides: dict, expert_overrides: dict, mode: str = "new",
+             progress: bool = True, sizes=(), density_factors=()) -> dict:
+  """Record `episodes` per (motion, object) into `out/<motion>/<object>` (object_groups:
+  each shape, at each of `sizes` and `density_factors` where given); returns the summaries
+  by "<motion>/<object>". Objects take distinct seeds, so their offsets differ."""
+  groups = object_groups(shapes, sizes, density_factors)
   for motion in motions:
     if motion not in exploratory.MOTIONS:
       raise ValueError(f"motion {motion!r} is not one of {exploratory.MOTIONS}")
@@ -100,11 +130,10 @@ def generate(out: str, episodes: int, motions, shapes, batch: int, seed: int,
     overrides = {**overrides, "episode_length": exploratory.steps_needed(motion_cfg, ctrl_dt)}
   summaries = {}
   for motion in motions:
-    for i, name in enumerate(shapes):
+    for i, (name, scene_overrides) in enumerate(groups):
       target = os.path.join(out, motion, name)
       summaries[f"{motion}/{name}"] = demos.generate(
-          SCENE, episodes, None, target, batch, seed + i,
-          {**overrides, "scene.peg_shape": name},
+          SCENE, episodes, None, target, batch, seed + i, {**overrides, **scene_overrides},
           {**expert_overrides, "motion": motion}, progress=progress, mode=mode)
   return summaries
 
@@ -115,6 +144,11 @@ def main(argv=None) -> int:
   parser.add_argument("--episodes", type=int, default=500, help="per shape and motion")
   parser.add_argument("--motions", nargs="+", default=list(exploratory.MOTIONS))
   parser.add_argument("--shapes", nargs="+", default=list(scene.PEG_SHAPES))
+  parser.add_argument("--sizes", nargs="*", type=float, default=[],
+                      help="object sizes (m) per shape, e.g. 0.014 0.02 0.025 (default: the "
+                           "scene's 20 mm)")
+  parser.add_argument("--density-factors", nargs="*", type=float, default=[],
+                      help="shaft density factors per shape and size, e.g. 1 3")
   parser.add_argument("--batch", type=int, default=500, help="episodes simulated at once")
   parser.add_argument("--seed", type=int, default=0)
   parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="env overrides")
@@ -125,7 +159,8 @@ def main(argv=None) -> int:
   try:
     summaries = generate(args.out, args.episodes, args.motions, args.shapes, args.batch,
                          args.seed, demos.parse_set(args.set), demos.parse_set(args.expert),
-                         mode="resume" if args.resume else "new")
+                         mode="resume" if args.resume else "new", sizes=args.sizes,
+                         density_factors=args.density_factors)
   except (ValueError, FileNotFoundError, demos.OutError) as e:
     print(f"error: {e}", file=sys.stderr)
     return 2
