@@ -139,7 +139,8 @@ def make_evaluator(env: contour_wipe.ContourWipe, model_name: str,
   contact, step count, qpos, mocap poses) with the same of the first state [E, ...]."""
   init, policy = make_policy(env, model_name, model_config, norm, stride, tactile_max_depth)
   record = lambda s: {"outcome": s.info["outcome"], "contact_force": s.info["contact_force"],
-                      "contact": s.info["contact"], "step_count": s.info["step_count"],
+                      "contact": s.info["contact"], "progress": s.info["progress"],
+                      "step_count": s.info["step_count"],
                       "qpos": s.pipeline_state.qpos, "mocap_pos": s.pipeline_state.mocap_pos,
                       "mocap_quat": s.pipeline_state.mocap_quat}
   run = evaluation.make_evaluator(
@@ -155,10 +156,10 @@ def evaluate_part(evaluator, params, poses: tuple[int, ...], trials: int, batch:
   `batch`, one compile, the last batch padded): per episode its final outcome
   (contour_wipe.OUTCOMES index), pose, blow-up flag and part pose (mocap_pos, mocap_quat
   [E, M, 3 | 4]); per step [E, T] the contact force (N, MuJoCo's pad-part normal force:
-  the seed's F/T), contact, whether the step was live, and qpos [E, T, nq]. Episode i of a
+  the seed's F/T), contact, progress, whether the step was live, and qpos [E, T, nq]. Episode i of a
   pose draws the same start for every model, so the models' rates are paired."""
-  outs = {k: [] for k in ("outcome", "contact_force", "contact", "live", "pose", "blowup",
-                          "qpos", "mocap_pos", "mocap_quat")}
+  outs = {k: [] for k in ("outcome", "contact_force", "contact", "progress", "live", "pose",
+                          "blowup", "qpos", "mocap_pos", "mocap_quat")}
   for pose in poses:
     keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), pose), trials)
     keys = keys[np.arange(trials + -trials % batch) % trials]
@@ -168,7 +169,7 @@ def evaluate_part(evaluator, params, poses: tuple[int, ...], trials: int, batch:
       steps = np.asarray(traces["step_count"])                                 # [E, T]
       live = np.diff(np.concatenate([np.zeros_like(steps[:, :1]), steps], 1), axis=1) > 0
       outs["outcome"].append(np.asarray(traces["outcome"])[:, -1])
-      for k in ("contact_force", "contact", "qpos"):
+      for k in ("contact_force", "contact", "progress", "qpos"):
         outs[k].append(np.asarray(traces[k]))
       outs["mocap_pos"].append(np.asarray(first["mocap_pos"]))
       outs["mocap_quat"].append(np.asarray(first["mocap_quat"]))
