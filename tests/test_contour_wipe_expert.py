@@ -20,6 +20,10 @@ def test_bad_expert_config_is_refused_naming_the_field():
   cfg.normal_samples = 0
   with pytest.raises(ValueError, match="expert.normal_samples must be an integer >= 1"):
     expert.validate(cfg)
+  cfg = expert.default_config()
+  cfg.action_noise = 0.8
+  with pytest.raises(ValueError, match=r"expert.action_noise must be in \[0, 0.5\]"):
+    expert.validate(cfg)
 
 
 @pytest.mark.slow   # compiles the expert's rollout (~70 s on 2 cores)

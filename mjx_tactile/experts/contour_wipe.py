@@ -26,7 +26,8 @@ Episode files (`episodes_from_demonstrations`, datasets/episodes.py's layout):
   /observations/qpos               [T, 6]   hand joints (slides from home m, hinges rad)
   /observations/ee_pose            [T, 7]   tool centre point, world (pos, quat w x y z)
   /observations/ft                 [T, 6]   wrist force (N) and torque (N m), not tared
-  /action                          [T, 6]   env actions in [-1, 1]
+  /action                          [T, 6]   env actions in [-1, 1]: the expert's command
+                                            (executed with expert.action_noise added)
   /phase                           [T]      PHASE_NAMES index
   /normal_force, /contact_force    [T]      N: the pad's summed tactile F_n; MuJoCo's
   /contact                         [T]      bool, the pad touches the part
@@ -68,6 +69,10 @@ def default_config() -> config_dict.ConfigDict:
       force_target=5.0,         # N, at or below the seed's 10 N bound
       force_gain=5e-4,          # m/N, the proportional law on the force error
       normal_samples=3,         # surface normals averaged across the pad (along the axis)
+      # DART (Laskey et al. 2017): the env executes the command plus N(0, action_noise^2)
+      # per action dimension while the clean command is recorded, so the demonstrations
+      # show the corrections a learned policy needs when it drifts; 0: noiseless
+      action_noise=0.0,
   )
 
 
@@ -84,6 +89,9 @@ def validate(cfg: config_dict.ConfigDict) -> None:
                      f"{cfg.force_target}")
   if not 0 <= cfg.force_gain <= 5e-3:
     raise ValueError(f"expert.force_gain must be in [0, 0.005] m/N, got {cfg.force_gain}")
+  if not 0.0 <= cfg.action_noise <= 0.5:
+    raise ValueError(f"expert.action_noise must be in [0, 0.5] (action units), got "
+                     f"{cfg.action_noise}")
   if not (isinstance(cfg.normal_samples, int) and cfg.normal_samples >= 1):
     raise ValueError(f"expert.normal_samples must be an integer >= 1, got {cfg.normal_samples}")
 
@@ -173,11 +181,13 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int):
 
   def one(rng):
     state = env.reset(rng)
+    noise_key = jax.random.fold_in(rng, 1)
 
-    def body(carry, _):
+    def body(carry, t):
       state, expert, finished = carry
       expert_next, action = act(env, state, expert, cfg)
-      stepped = env.step(state, action)
+      noise = cfg.action_noise * jax.random.normal(jax.random.fold_in(noise_key, t), (6,))
+      stepped = env.step(state, jnp.clip(action + noise, -1.0, 1.0))
       data = state.pipeline_state
       taxels = env.taxel_forces(data)
       record = (state.obs, action, expert.phase, ~finished, state.info["normal_force"],
@@ -191,7 +201,7 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int):
       return (state, expert, finished_next), record
 
     carry = (state, init(), jnp.zeros((), bool))
-    (state, _, _), records = jax.lax.scan(body, carry, None, length=steps)
+    (state, _, _), records = jax.lax.scan(body, carry, jnp.arange(steps))
     valid = records[3]
     # the step whose action completed the episode is the last one recorded
     return records, jnp.sum(valid).astype(jnp.int32), state.info["outcome"], state.info["pose"]
