@@ -181,9 +181,12 @@ def test_bad_config_is_refused_naming_the_field(overrides, match):
     envs.make("ContourWipe", **overrides)
 
 
-@pytest.mark.slow   # one reset and step compile per part (~40 s each on 2 cores)
-@pytest.mark.parametrize("part", scene.PARTS)
-def test_every_part_and_pose_resets_and_steps(part):
+# One limb of each kind and a torso piece: each part is a reset and step compile of 50-120 s
+# on 2 cores, and the full suite has 30 minutes. The upper arm and the chest are stepped in
+# closed loop by tests/test_train_vttb.py; every part is built above.
+@pytest.mark.slow
+@pytest.mark.parametrize("part", ["lower_arm", "upper_leg", "back"])
+def test_parts_reset_and_step_in_every_pose(part):
   env = envs.make("ContourWipe", **{"scene.part": part, "poses": ",".join(cw.POSES),
                                     "episode_length": 8})
   keys = jax.random.split(jax.random.PRNGKey(3), len(cw.POSES))

@@ -88,7 +88,8 @@ def test_an_interrupted_and_resumed_run_equals_an_uninterrupted_one(dataset, tmp
 
 @pytest.mark.slow
 def test_training_evaluates_in_closed_loop_and_writes_the_report(dataset, tmp_path):
-  config = tiny_config(tmp_path, dataset, models="vttb,bc", video_episodes=1)
+  config = tiny_config(tmp_path, dataset, models="vttb,bc", video_episodes=1,
+                       steps=2)
   config.evaluate.update(trials=2, unseen="chest")
   path = vttb_job.run_all(config, progress=False)
   report = open(path).read()
