@@ -27,7 +27,6 @@ from brax.envs.base import State
 from ml_collections import config_dict
 from mujoco import mjx
 
-from core.trees import tree_where
 from mjx_tactile import cameras, tactile
 from mjx_tactile.envs import mjx_env
 from mjx_tactile.scenes import bimanual as rig
@@ -225,26 +224,6 @@ class BimanualEnv(mjx_env.MjxEnv):
                          metrics=metrics, info=info)
 
   # -- pieces that compose in step ---------------------------------------------------
-
-  def _physics(self, data: mjx.Data) -> mjx.Data:
-    def substep(data, _):
-      return mjx.step(self._mjx_model, data), None
-    data, _ = jax.lax.scan(substep, data, None, length=self._n_substeps)
-    return data
-
-  def _blown_up(self, data: mjx.Data) -> jax.Array:
-    finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
-    fast = jnp.max(jnp.abs(jnp.nan_to_num(data.qvel, nan=jnp.inf))) > self._config.blowup_velocity
-    return ~finite | fast
-
-  def _recover(self, data: mjx.Data, info: dict, blowup: jax.Array) -> mjx.Data:
-    """Put a blown-up env back at its reset pose so that NaNs never propagate."""
-    clean = data.replace(
-        qpos=info["init_qpos"], qvel=jnp.zeros_like(data.qvel), qacc=jnp.zeros_like(data.qacc),
-        qacc_warmstart=jnp.zeros_like(data.qacc_warmstart), ctrl=info["init_ctrl"],
-        act=jnp.zeros_like(data.act))
-    clean = mjx.forward(self._mjx_model, clean)
-    return tree_where(blowup, clean, data)
 
   def tactile_reading(self, data: mjx.Data) -> tactile.TaxelReading:
     """Depth [4, N] (textures included) and slip [4, N, 2] of the four pads."""

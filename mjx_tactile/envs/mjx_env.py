@@ -1,15 +1,20 @@
 """The read-only Brax `Env` interface every MJX env of this stack shares.
 
-A subclass sets, in its constructor, `_config`, `_mj_model`, `_mjx_model`, `_sensors` (its
-tactile.TactileSensors) and `_n_substeps` (physics steps per env step), and defines
-`observation_size`, `action_size`, `reset` and `step`.
+A subclass sets, in its constructor, `_config` (with `blowup_velocity`), `_mj_model`,
+`_mjx_model`, `_sensors` (its tactile.TactileSensors) and `_n_substeps` (physics steps per
+env step), keeps `init_qpos` and `init_ctrl` in its state's info at reset, and defines
+`observation_size`, `action_size`, `reset` and `step`. The physics, blow-up check and
+recovery below are what its `step` composes.
 """
 
+import jax
+import jax.numpy as jnp
 import mujoco
 from brax.envs.base import Env
 from ml_collections import config_dict
 from mujoco import mjx
 
+from core.trees import tree_where
 from mjx_tactile import tactile
 
 
@@ -37,3 +42,24 @@ class MjxEnv(Env):
   @property
   def n_substeps(self) -> int:
     return self._n_substeps
+
+  def _physics(self, data: mjx.Data) -> mjx.Data:
+    """`n_substeps` physics steps, in one lax.scan."""
+    def substep(data, _):
+      return mjx.step(self._mjx_model, data), None
+    data, _ = jax.lax.scan(substep, data, None, length=self._n_substeps)
+    return data
+
+  def _blown_up(self, data: mjx.Data) -> jax.Array:
+    finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+    fast = jnp.max(jnp.abs(jnp.nan_to_num(data.qvel, nan=jnp.inf))) > self._config.blowup_velocity
+    return ~finite | fast
+
+  def _recover(self, data: mjx.Data, info: dict, blowup: jax.Array) -> mjx.Data:
+    """Put a blown-up env back at its reset pose so that NaNs never propagate."""
+    clean = data.replace(
+        qpos=info["init_qpos"], qvel=jnp.zeros_like(data.qvel), qacc=jnp.zeros_like(data.qacc),
+        qacc_warmstart=jnp.zeros_like(data.qacc_warmstart), ctrl=info["init_ctrl"],
+        act=jnp.zeros_like(data.act))
+    clean = mjx.forward(self._mjx_model, clean)
+    return tree_where(blowup, clean, data)

@@ -17,7 +17,6 @@ from brax.envs.base import State
 from ml_collections import config_dict
 from mujoco import mjx
 
-from core.trees import tree_where
 from mjx_tactile import audio, mjx_internals, tactile
 from mjx_tactile.envs import mjx_env
 from mjx_tactile.scenes import peg_insertion as scene
@@ -282,20 +281,6 @@ class PegInsertion(mjx_env.MjxEnv):
     if len(self._hole_slots) == 0:
       return jnp.zeros(())
     return jnp.sum(mjx_internals.efc_force(data)[self._hole_efc])
-
-  def _blown_up(self, data: mjx.Data) -> jax.Array:
-    finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
-    fast = jnp.max(jnp.abs(jnp.nan_to_num(data.qvel, nan=jnp.inf))) > self._config.blowup_velocity
-    return ~finite | fast
-
-  def _recover(self, data: mjx.Data, info: dict, blowup: jax.Array) -> mjx.Data:
-    """Put a blown-up env back at its reset pose so that NaNs never propagate."""
-    clean = data.replace(
-        qpos=info["init_qpos"], qvel=jnp.zeros_like(data.qvel), qacc=jnp.zeros_like(data.qacc),
-        qacc_warmstart=jnp.zeros_like(data.qacc_warmstart), ctrl=info["init_ctrl"],
-        act=jnp.zeros_like(data.act))
-    clean = mjx.forward(self._mjx_model, clean)
-    return tree_where(blowup, clean, data)
 
   def tip_in_hole_frame(self, state: State) -> jax.Array:
     """[3] peg tip in the hole frame of `state`; z < 0 is below the hole surface, m."""
