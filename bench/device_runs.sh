@@ -4,6 +4,7 @@
 #   bash bench/device_runs.sh sim_profile [inserting|grasped]
 #   bash bench/device_runs.sh sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15
 #   bash bench/device_runs.sh residual_variant residual_task|residual_expert|residual_hybrid_A|residual_hybrid_TA
+#   VTTB_MODELS=vttb VTTB_ARGS='--config.steps=5000' bash bench/device_runs.sh vttb
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
 # Before it, install the carried wheels; carry .gl too for the video (NOTES.md, Tooling).
 set -o pipefail
@@ -85,5 +86,26 @@ case "$1" in
     for v in $(echo "$variants" | tr -d "()' " | tr ',' ' '); do
       cp "$work/variants/$v/metrics.csv" "$OUT/$1$2/${v}_metrics.csv" 2>/dev/null
     done ;;
-  *) echo "usage: $0 first|sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant NAME"; exit 2 ;;
+  vttb)       # issue 56: record the four seen parts (36 wipes each, supine), train $VTTB_MODELS
+              # (default vttb) with configs/vttb.py:gpu plus $VTTB_ARGS (--config.x=y ...),
+              # evaluate and report; VTTB_TIMEOUT (default 560 s) bounds the whole part
+    export MJX_TACTILE_JAX_CACHE=$PWD/runs/jax_cache
+    end=$(( $(date +%s) + ${VTTB_TIMEOUT:-560} ))
+    for p in upper_arm lower_arm upper_leg lower_leg; do
+      [ -f runs/gpu_wipe/$p/summary.json ] && continue
+      timeout $(( end - $(date +%s) )) python3 -m mjx_tactile.demos --env ContourWipe --episodes 36 \
+        --batch 36 --set scene.part=$p --out runs/gpu_wipe/$p 2>&1 | grep -E "success_rate|seconds" \
+        | tee -a "$OUT/vttb_demos.txt"
+    done
+    timeout $(( end - $(date +%s) )) python3 -m train.vttb --config=configs/vttb.py:gpu \
+      --config.data_dir=runs/gpu_wipe --config.workdir=runs/gpu_vttb \
+      --config.models=${VTTB_MODELS:-vttb} $VTTB_ARGS 2>&1 \
+      | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "step/s|Warning|^$" \
+      | tee "$OUT/vttb.log" | tail -40
+    mkdir -p "$OUT/vttb"
+    cp runs/gpu_vttb/report.md runs/gpu_vttb/*.png runs/gpu_vttb/*.gif "$OUT/vttb/" 2>/dev/null
+    for m in $(echo ${VTTB_MODELS:-vttb} | tr ',' ' '); do
+      cp runs/gpu_vttb/$m/metrics.csv "$OUT/vttb/${m}_metrics.csv" 2>/dev/null
+    done ;;
+  *) echo "usage: $0 first|sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant NAME|vttb"; exit 2 ;;
 esac

@@ -87,8 +87,9 @@ def test_depth_camera_matches_mj_ray_on_a_few_pixels():
   assert seen >= 3
 
 
-def test_action_maps_to_the_commanded_delta_from_the_current_pose():
-  env = envs.make("ContourWipe")
+@pytest.mark.parametrize("frame", ["tool", "world"])
+def test_action_maps_to_the_commanded_delta_from_the_current_pose(frame):
+  env = envs.make("ContourWipe", action_frame=frame)
   m = env.mj_model
   d = mujoco.MjData(m)
   d.qpos[:6] = [0.01, -0.02, 0.03, 0.2, -0.1, 0.3]
@@ -97,18 +98,28 @@ def test_action_maps_to_the_commanded_delta_from_the_current_pose():
   action = np.array([0.5, -1.0, 0.25, 0.0, 0.4, -0.8])
   target = np.asarray(env.action_to_target(mjx.put_data(m, d), jnp.asarray(action)))
   cfg = env.config
-  np.testing.assert_allclose(target[:3] + env.home, d.xpos[hand] + cfg.max_translation * action[:3],
-                             atol=1e-6)
-  # the target angles, put on the hinges, give the current rotation turned by the action's
-  # axis-angle in the world frame: R_target = exp([w]) R
+  now = d.xmat[hand].reshape(3, 3).copy()
+  # tool frame: the deltas are the end effector's own (p' = p + R d, R' = R exp([w]));
+  # world frame: p' = p + d, R' = exp([w]) R
+  moved = now @ (cfg.max_translation * action[:3]) if frame == "tool" else (
+      cfg.max_translation * action[:3])
+  np.testing.assert_allclose(target[:3] + env.home, d.xpos[hand] + moved, atol=1e-6)
   rotvec = cfg.max_rotation * action[3:]
   angle = np.linalg.norm(rotvec)
   k = np.cross(np.eye(3), rotvec / angle)
   delta = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
   d.qpos[3:6] = target[3:]
   mujoco.mj_kinematics(m, d)
-  np.testing.assert_allclose(d.xmat[hand].reshape(3, 3), delta @ _xmat(m, [0.2, -0.1, 0.3]),
-                             atol=1e-5)
+  expected = now @ delta if frame == "tool" else delta @ now
+  np.testing.assert_allclose(d.xmat[hand].reshape(3, 3), expected, atol=1e-5)
+  np.testing.assert_allclose(now, _xmat(m, [0.2, -0.1, 0.3]), atol=1e-6)
+  # delta_action inverts it: the action it gives for that target pose is the action
+  d.qpos[3:6] = [0.2, -0.1, 0.3]
+  mujoco.mj_kinematics(m, d)
+  goal_rot = expected
+  goal_pos = target[:3] + env.home
+  back = env.delta_action(mjx.put_data(m, d), jnp.asarray(goal_pos), jnp.asarray(goal_rot))
+  np.testing.assert_allclose(np.asarray(back), action, atol=1e-4)
   # out-of-range actions are clipped to [-1, 1]
   big = np.asarray(env.action_to_target(mjx.put_data(m, d), jnp.full(6, 5.0)))
   unit = np.asarray(env.action_to_target(mjx.put_data(m, d), jnp.ones(6)))
@@ -166,6 +177,7 @@ def test_classify_outcome_on_hand_built_traces():
     ({"wipe_length": 0.5}, r"wipe_length must be in \[0.02, 0.220\] m for part 'upper_arm'"),
     ({"max_translation": 0.2}, r"max_translation must be in \(0, 0.05\]"),
     ({"max_rotation": -0.1}, "max_rotation must be > 0"),
+    ({"action_frame": "base"}, "action_frame must be one of"),
     ({"max_tilt": 2.0}, r"max_tilt must be in \(0, pi/2\)"),
     ({"ctrl_dt": 0.101}, "ctrl_dt .* must be a multiple of scene.timestep"),
     ({"camera.width": 0}, r"camera.width must be an integer number of pixels in \[1, 640\]"),

@@ -8,10 +8,13 @@ further on, keeping contact. The part, the pose's angles, the start point, the h
 height and the tool's tilt are traced: one compile per `scene.part` serves every draw
 and every pose (`reset(rng, randomization={"pose": k})` picks one).
 
-Action [6] in [-1, 1] (seed 004 III-C.2): a delta translation (world frame, times
-`max_translation` m) and an axis-angle delta rotation (world frame, times `max_rotation`
-rad) from the current end-effector pose; the result is the hand's target pose, sent to its
-position actuators. One env step is `ctrl_dt` = 0.1 s (the seed records every 0.1 s).
+Action [6] in [-1, 1] (seed 004 III-C.2): a delta translation (times `max_translation` m)
+and an axis-angle delta rotation (times `max_rotation` rad) from the current end-effector
+pose; the result is the hand's target pose, sent to its position actuators. The seed does
+not name the deltas' frame; `action_frame` "tool" (the default) expresses both in the
+end-effector's own frame (x along the wipe, z out of the pad at the start), so that a
+wipe's command does not depend on the part's heading; "world" in the world frame. One env
+step is `ctrl_dt` = 0.1 s (the seed records every 0.1 s).
 
 Observations (dict, seed 004 III-C.1):
 - `depth` [H, W]: z-depth of the tool camera, m (max_depth where nothing is seen);
@@ -43,6 +46,7 @@ from mjx_tactile.scenes import contour_wipe as scene
 OUTCOMES = ("completed", "partially_bathed", "failed")   # seed 004 IV-B
 COMPLETED, PARTIAL, FAILED = 0, 1, 2
 POSES = ("supine", "prone", "flexed", "lateral")
+ACTION_FRAMES = ("tool", "world")
 CAMERA_GEOMGROUPS = (True, True, True, False, False, False)   # not the taxel plate (group 3)
 _RAY_START = 1.0   # m above the mattress: where the surface rays start
 
@@ -54,6 +58,7 @@ def default_config() -> config_dict.ConfigDict:
       episode_length=150,           # policy steps
       max_translation=0.01,         # m per step at |a| = 1
       max_rotation=0.1,             # rad per step at |a| = 1
+      action_frame="tool",          # the deltas' frame: "tool" (end effector) or "world"
       workspace_radius=0.4,         # m, targets clipped to this box around the hand's home
       max_tilt=1.2,                 # rad, each hinge target clipped to +-max_tilt
       poses="supine",               # comma-separated POSES; each episode draws one
@@ -112,6 +117,8 @@ def _validate(cfg: config_dict.ConfigDict) -> None:
                      f"({cfg.scene.timestep})")
   if cfg.episode_length < 1:
     raise ValueError(f"episode_length must be >= 1, got {cfg.episode_length}")
+  if cfg.action_frame not in ACTION_FRAMES:
+    raise ValueError(f"action_frame must be one of {ACTION_FRAMES}, got {cfg.action_frame!r}")
   names = pose_names(cfg)
   if not names or set(names) - set(POSES) or len(set(names)) != len(names):
     raise ValueError(f"poses must be distinct names of {POSES}, comma-separated, got "
@@ -256,6 +263,13 @@ def euler_xyz(r: jax.Array) -> jax.Array:
   a = jnp.arctan2(-r[1, 2], r[2, 2])
   c = jnp.arctan2(-r[0, 1], r[0, 0])
   return jnp.stack([a, b, c])
+
+
+def rotation_vector(r: jax.Array) -> jax.Array:
+  """[3] axis times angle of rotation matrix `r` [3, 3] (angle < pi)."""
+  q = mat_to_quat(r)
+  sin_half = jnp.sqrt(jnp.sum(q[1:] ** 2) + 1e-20)
+  return 2.0 * jnp.arctan2(sin_half, q[0]) * q[1:] / sin_half
 
 
 def frame_from_normal(normal: jax.Array, forward: jax.Array) -> jax.Array:
@@ -470,14 +484,34 @@ class ContourWipe(mjx_env.MjxEnv):
 
   def action_to_target(self, data: mjx.Data, action: jax.Array) -> jax.Array:
     """[6] hand joint targets (slides: offsets from home, m; hinges: the x-y-z chain's
-    angles, rad) of `action` [6] from the current end-effector pose (seed 004 III-C.2)."""
+    angles, rad) of `action` [6] from the current end-effector pose (seed 004 III-C.2), in
+    `action_frame`: tool, p' = p + R d and R' = R exp([w]); world, p' = p + d and
+    R' = exp([w]) R."""
     cfg = self._config
     action = jnp.clip(action, -1.0, 1.0)
-    pos = data.xpos[self._hand_body] + cfg.max_translation * action[:3]
-    rot = quat_to_mat(axis_angle_quat(cfg.max_rotation * action[3:])) @ data.xmat[self._hand_body]
+    now_pos, now_rot = data.xpos[self._hand_body], data.xmat[self._hand_body]
+    delta_pos = cfg.max_translation * action[:3]
+    delta_rot = quat_to_mat(axis_angle_quat(cfg.max_rotation * action[3:]))
+    if cfg.action_frame == "tool":
+      pos, rot = now_pos + now_rot @ delta_pos, now_rot @ delta_rot
+    else:
+      pos, rot = now_pos + delta_pos, delta_rot @ now_rot
     lim = jnp.array([cfg.workspace_radius] * 3 + [cfg.max_tilt] * 2 + [jnp.pi])
     return jnp.clip(jnp.concatenate([pos - jnp.asarray(self._home), euler_xyz(rot)]), -lim, lim)
 
+
+  def delta_action(self, data: mjx.Data, goal_pos: jax.Array, goal_rot: jax.Array) -> jax.Array:
+    """[6] the action (unclipped) that `action_to_target` turns into world pose `goal_pos`
+    [3], `goal_rot` [3, 3] from the current end-effector pose, in `action_frame` (rotations
+    below pi)."""
+    cfg = self._config
+    now_pos, now_rot = data.xpos[self._hand_body], data.xmat[self._hand_body]
+    if cfg.action_frame == "tool":
+      delta_pos, delta_rot = now_rot.T @ (goal_pos - now_pos), now_rot.T @ goal_rot
+    else:
+      delta_pos, delta_rot = goal_pos - now_pos, goal_rot @ now_rot.T
+    return jnp.concatenate([delta_pos / cfg.max_translation,
+                            rotation_vector(delta_rot) / cfg.max_rotation])
   def step(self, state: State, action: jax.Array) -> State:
     cfg = self._config
     target = self.action_to_target(state.pipeline_state, action)

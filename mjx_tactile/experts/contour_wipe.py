@@ -10,7 +10,8 @@ on the surface below it, its pad facing the surface normal under the pad (averag
 regulated by a proportional law along the normal (seed 004 III-C.2: the position target
 sets the pressure): the hand's target sits `force_target / kp + force_gain (force_target -
 F)` below the surface, with F MuJoCo's pad-part contact force (the seed's F/T reading).
-Actions are the env's, [6] in [-1, 1]: the delta from the current pose to that target.
+Actions are the env's, [6] in [-1, 1] in its `action_frame`: the delta from the current pose
+to that target (`ContourWipe.delta_action`).
 
 Everything is a pure function of (env state, ExpertState), batched under jit (`make_run`,
 one `lax.scan` per episode, vmapped), as experts/bimanual.py.
@@ -106,13 +107,6 @@ def init() -> ExpertState:
   return ExpertState(phase=jnp.array(Phase.APPROACH, jnp.int32), reference=jnp.zeros(()))
 
 
-def rotation_vector(r: jax.Array) -> jax.Array:
-  """[3] axis times angle of rotation matrix `r` [3, 3] (angle < pi)."""
-  q = wipe_env.mat_to_quat(r)
-  sin_half = jnp.sqrt(jnp.sum(q[1:] ** 2) + 1e-20)
-  return 2.0 * jnp.arctan2(sin_half, q[0]) * q[1:] / sin_half
-
-
 def act(env, state, expert: ExpertState, cfg) -> tuple[ExpertState, jax.Array]:
   """(next expert state, env action [6]) for one env `state`."""
   ecfg = env.config
@@ -142,9 +136,7 @@ def act(env, state, expert: ExpertState, cfg) -> tuple[ExpertState, jax.Array]:
   descend = jnp.maximum((tool - surface) @ normal - cfg.approach_speed * dt, -press)
   goal = surface + normal * jnp.where(wiping, -press, descend)
   rot_goal = wipe_env.frame_from_normal(pad_normal, info["wipe_axis"])
-  rot_now = data.xmat[env.hand_body]
-  action = jnp.concatenate([(goal - tool) / ecfg.max_translation,
-                            rotation_vector(rot_goal @ rot_now.T) / ecfg.max_rotation])
+  action = env.delta_action(data, goal, rot_goal)
   return expert.replace(phase=phase, reference=reference), jnp.clip(action, -1.0, 1.0)
 
 
