@@ -4,7 +4,7 @@
 #   bash bench/device_runs.sh sim_profile [inserting|grasped]
 #   bash bench/device_runs.sh sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15
 #   bash bench/device_runs.sh residual_variant residual_task|residual_expert|residual_hybrid_A|residual_hybrid_TA
-#   VTTB_MODELS=vttb VTTB_ARGS='--config.steps=5000' bash bench/device_runs.sh vttb
+#   VTTB_MODELS=vttb VTTB_ARGS="--config.steps=5000" [VTTB_SEEN=a,b VTTB_UNSEEN=c] bash bench/device_runs.sh vttb
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
 # Before it, install the carried wheels; carry .gl too for the video (NOTES.md, Tooling).
 set -o pipefail
@@ -86,26 +86,51 @@ case "$1" in
     for v in $(echo "$variants" | tr -d "()' " | tr ',' ' '); do
       cp "$work/variants/$v/metrics.csv" "$OUT/$1$2/${v}_metrics.csv" 2>/dev/null
     done ;;
-  vttb)       # issue 56: record the four seen parts (36 wipes each, supine), train $VTTB_MODELS
-              # (default vttb) with configs/vttb.py:gpu plus $VTTB_ARGS (--config.x=y ...),
-              # evaluate and report; VTTB_TIMEOUT (default 560 s) bounds the whole part
-    export MJX_TACTILE_JAX_CACHE=$PWD/runs/jax_cache
-    end=$(( $(date +%s) + ${VTTB_TIMEOUT:-560} ))
-    for p in upper_arm lower_arm upper_leg lower_leg; do
-      [ -f runs/gpu_wipe/$p/summary.json ] && continue
-      timeout $(( end - $(date +%s) )) python3 -m mjx_tactile.demos --env ContourWipe --episodes 36 \
-        --batch 36 --set scene.part=$p --out runs/gpu_wipe/$p 2>&1 | grep -E "success_rate|seconds" \
-        | tee -a "$OUT/vttb_demos.txt"
+  vttb)       # issue 56: record the four seen parts (36 wipes each, supine; one process per
+              # part), train $VTTB_MODELS (default vttb) with configs/vttb.py:gpu plus
+              # $VTTB_ARGS (--config.x=y ...) without evaluating, evaluate every part in its
+              # own process (one compile each, side by side), merge them into the run's
+              # evaluation.json and let train.vttb, rerun, reuse them and write the report
+    export MJX_TACTILE_JAX_CACHE=$PWD/runs/jax_cache XLA_PYTHON_CLIENT_MEM_FRACTION=0.12
+    data=runs/gpu_wipe; work=runs/gpu_vttb; models=${VTTB_MODELS:-vttb}
+    seen=${VTTB_SEEN:-upper_arm,lower_arm,upper_leg,lower_leg}; unseen=${VTTB_UNSEEN:-chest,waist,back}
+    for p in ${seen//,/ }; do
+      [ -f $data/$p/summary.json ] || python3 -m mjx_tactile.demos --env ContourWipe --episodes 36 \
+        --batch 36 --set scene.part=$p --out $data/$p > "$OUT/demos_$p.txt" 2>&1 &
+    done; wait
+    grep -h -E "success_rate|rollout_seconds" "$OUT"/demos_*.txt
+    job="python3 -m train.vttb --config=configs/vttb.py:gpu --config.data_dir=$data $VTTB_ARGS"
+    filter() { stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "step/s|Warning|^$"; }
+    XLA_PYTHON_CLIENT_MEM_FRACTION=0.75 $job --config.workdir=$work --config.models=$models \
+      --config.evaluate.trials=0 2>&1 | filter | tee "$OUT/vttb_train.log" | tail -20
+    for m in ${models//,/ }; do
+      run=$work; [ "${models//,/}" != "$models" ] && run=$work/$m
+      for p in ${seen//,/ } ${unseen//,/ }; do
+        rm -rf runs/gpu_eval_$p; cp -r $run runs/gpu_eval_$p
+        video=0; [ $p = ${seen%%,*} ] && video=2   # the report's video: the first part's
+        $job --config.model=$m --config.workdir=runs/gpu_eval_$p --config.evaluate.seen=$p \
+          --config.evaluate.unseen= --config.video_episodes=$video 2>&1 | filter > "$OUT/eval_$p.txt" &
+      done; wait
+      cp runs/gpu_eval_${seen%%,*}/video_episodes.npz $run/
+      grep -h "completed" "$OUT"/eval_*.txt | tee -a "$OUT/vttb_eval.txt"
+      python3 - $run $seen,$unseen <<'PY'
+import json, sys
+run, parts = sys.argv[1], sys.argv[2].split(",")
+merged = {"parts": {}, "force_trace": {}}
+for p in parts:
+  e = json.load(open(f"runs/gpu_eval_{p}/evaluation.json"))
+  merged["parts"][p], merged["force_trace"][p] = e["parts"][p], e["force_trace"][p]
+  merged["part_settings"] = e["part_settings"]
+json.dump(merged, open(f"{run}/evaluation.json", "w"))
+PY
     done
-    timeout $(( end - $(date +%s) )) python3 -m train.vttb --config=configs/vttb.py:gpu \
-      --config.data_dir=runs/gpu_wipe --config.workdir=runs/gpu_vttb \
-      --config.models=${VTTB_MODELS:-vttb} $VTTB_ARGS 2>&1 \
-      | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "step/s|Warning|^$" \
-      | tee "$OUT/vttb.log" | tail -40
+    $job --config.workdir=$work --config.models=$models --config.evaluate.seen=$seen \
+      --config.evaluate.unseen=$unseen 2>&1 | filter | tee "$OUT/vttb_report.log" | tail -20
     mkdir -p "$OUT/vttb"
-    cp runs/gpu_vttb/report.md runs/gpu_vttb/*.png runs/gpu_vttb/*.gif "$OUT/vttb/" 2>/dev/null
-    for m in $(echo ${VTTB_MODELS:-vttb} | tr ',' ' '); do
-      cp runs/gpu_vttb/$m/metrics.csv "$OUT/vttb/${m}_metrics.csv" 2>/dev/null
+    cp $work/report.md $work/*.png $work/*.gif "$OUT/vttb/" 2>/dev/null
+    for m in ${models//,/ }; do
+      run=$work; [ "${models//,/}" != "$models" ] && run=$work/$m
+      cp $run/metrics.csv "$OUT/vttb/${m}_metrics.csv"; cp $run/evaluation.json "$OUT/vttb/${m}_evaluation.json"
     done ;;
   *) echo "usage: $0 first|sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant NAME|vttb"; exit 2 ;;
 esac

@@ -87,7 +87,8 @@ def test_an_interrupted_and_resumed_run_equals_an_uninterrupted_one(dataset, tmp
 
 
 @pytest.mark.slow
-def test_training_evaluates_in_closed_loop_and_writes_the_report(dataset, tmp_path):
+def test_training_evaluates_in_closed_loop_and_writes_the_report(dataset, tmp_path,
+                                                                 monkeypatch):
   config = tiny_config(tmp_path, dataset, models="vttb,bc", video_episodes=1,
                        steps=2)
   config.evaluate.update(trials=2, unseen="chest")
@@ -111,3 +112,22 @@ def test_training_evaluates_in_closed_loop_and_writes_the_report(dataset, tmp_pa
   before = os.path.getmtime(os.path.join(config.workdir, "vttb", vttb_job.EVALUATION))
   vttb_job.run_all(config, progress=False)
   assert os.path.getmtime(os.path.join(config.workdir, "vttb", vttb_job.EVALUATION)) == before
+  # an evaluation cut off after its first part (the file as written then) resumes at the next
+  path = os.path.join(config.workdir, "vttb", vttb_job.EVALUATION)
+  with open(path) as f:
+    whole = json.load(f)
+  with open(path, "w") as f:
+    json.dump({"parts": {"upper_arm": whole["parts"]["upper_arm"]},
+               "force_trace": {"upper_arm": whole["force_trace"]["upper_arm"]},
+               "part_settings": whole["part_settings"]}, f)
+  evaluated = []
+  make_evaluator = vttb_job.vttb.make_evaluator
+  monkeypatch.setattr(vttb_job.vttb, "make_evaluator", lambda env, *a, **k: (
+      evaluated.append(env.config.scene.part) or make_evaluator(env, *a, **k)))
+  vttb_job.run_all(config, progress=False)
+  assert evaluated == ["chest"]
+  with open(path) as f:
+    resumed = json.load(f)
+  assert resumed["parts"]["upper_arm"] == whole["parts"]["upper_arm"]
+  assert resumed["parts"]["chest"] == whole["parts"]["chest"]   # the same starts and params
+  assert resumed["parts"]["chest"]["episodes"] == 2 and resumed["settings"] == whole["settings"]

@@ -10,7 +10,8 @@ Each model's run directory (`workdir`, or `workdir/<model>` with `models`) is a
 train.supervised one (config.json, metrics.csv, TensorBoard, latest and best checkpoints,
 preprocessing.npz with the proprio and action scaling), plus evaluation.json (per part:
 Completed / Partially bathed / Failed with 95% Wilson intervals, force statistics and
-trace; redone when the `evaluate` settings change). `workdir/report.md` (train.vttb_report)
+trace; written after each part, so an interrupted evaluation resumes at the next one; a
+part is redone only when the settings it depends on change). `workdir/report.md` (train.vttb_report)
 compares the models, with fig5.png, fig7.png and episodes.gif. Rerunning the same command
 resumes exactly; a finished model is only re-reported.
 """
@@ -90,12 +91,26 @@ def eval_env(config: config_dict.ConfigDict, part: str) -> contour_wipe.ContourW
   return envs.make("ContourWipe", **overrides)
 
 
-def evaluate(config, name: str, params, norm: vttb.Normalization, workdir: str) -> dict:
-  """{part: summary} of config.evaluate.trials episodes per part and pose; the first
-  part's first episodes' qpos are kept in `workdir` for the report's video."""
+def part_settings(config) -> dict:
+  """What one part's evaluation depends on (not which other parts are evaluated)."""
+  settings = {**config.evaluate.to_dict(), "seed": config.seed}
+  return {k: v for k, v in settings.items() if k not in ("seen", "unseen")}
+
+
+def evaluate(config, name: str, params, norm: vttb.Normalization, workdir: str,
+             done: dict | None = None, save=None) -> dict:
+  """{"parts": {part: summary}, "force_trace": {part: trace}} of config.evaluate.trials
+  episodes per part and pose; the first part's first episodes' qpos are kept in `workdir`
+  for the report's video. Parts in `done` (an earlier call's result with the same
+  part_settings) are reused; `save(result so far)` is called after each evaluated part, so
+  an interrupted evaluation resumes at the next part."""
   parts = _names(config.evaluate.seen) + _names(config.evaluate.unseen)
-  summaries = {}
+  done = done or {"parts": {}, "force_trace": {}}
+  summaries, traces = {}, {}
   for part in parts:
+    if part in done["parts"]:
+      summaries[part], traces[part] = done["parts"][part], done["force_trace"][part]
+      continue
     env = eval_env(config, part)
     evaluator = vttb.make_evaluator(env, name, config.model_config, norm, config.stride,
                                     config.tactile_max_depth, config.evaluate.batch)
@@ -103,6 +118,7 @@ def evaluate(config, name: str, params, norm: vttb.Normalization, workdir: str) 
     out = vttb.evaluate_part(evaluator, params, poses, config.evaluate.trials,
                              config.evaluate.batch, config.seed + 1000)
     summaries[part] = vttb.summarise(out, contour_wipe.pose_names(env.config))
+    traces[part] = summaries[part].pop("force_trace")
     if part == parts[0] and config.video_episodes:
       with files.atomic_path(os.path.join(workdir, VIDEO)) as tmp:
         with open(tmp, "wb") as f:
@@ -112,8 +128,10 @@ def evaluate(config, name: str, params, norm: vttb.Normalization, workdir: str) 
     print(f"[vttb] {name} {part}: completed {100 * s['completed']['rate']:.0f}%, partial "
           f"{100 * s['partial']['rate']:.0f}%, failed {100 * s['failed']['rate']:.0f}% of "
           f"{s['episodes']}; force mean {s['force_mean']:.2f} N, p99 {s['force_p99']:.2f} N")
-  return {"parts": summaries,
-          "force_trace": {p: s.pop("force_trace") for p, s in summaries.items()}}
+    if save is not None:
+      save({"parts": {**done["parts"], **summaries},
+            "force_trace": {**done["force_trace"], **traces}})
+  return {"parts": summaries, "force_trace": traces}
 
 
 def train_model(config: config_dict.ConfigDict, name: str, workdir: str,
@@ -159,13 +177,18 @@ def train_model(config: config_dict.ConfigDict, name: str, workdir: str,
                        progress=progress, started=t0)
   path = os.path.join(workdir, EVALUATION)
   settings = {**config.evaluate.to_dict(), "seed": config.seed}
+  per_part = part_settings(config)
   saved = files.read_json(path) if os.path.exists(path) else None
   if saved is not None and saved.get("settings") == settings:
     evaluation = saved              # a rerun with the same evaluation only re-reports
   elif config.evaluate.trials:
+    # parts an earlier (perhaps interrupted) evaluation finished under the same settings
+    done = ({"parts": saved["parts"], "force_trace": saved["force_trace"]}
+            if saved is not None and saved.get("part_settings") == per_part else None)
+    save = lambda partial: run.write_json(EVALUATION, {**partial, "part_settings": per_part})
     _, restored = supervised.restore_checkpoint(workdir, config.evaluate.checkpoint)
-    evaluation = {**evaluate(config, name, restored["params"], norm, workdir),
-                  "settings": settings}
+    evaluation = {**evaluate(config, name, restored["params"], norm, workdir, done, save),
+                  "settings": settings, "part_settings": per_part}
     run.write_json(EVALUATION, evaluation)
   else:
     evaluation = None
