@@ -96,9 +96,9 @@ case "$1" in
     seen=${VTTB_SEEN:-upper_arm,lower_arm,upper_leg,lower_leg}; unseen=${VTTB_UNSEEN:-chest,waist,back}
     for p in ${seen//,/ }; do
       [ -f $data/$p/summary.json ] || python3 -m mjx_tactile.demos --env ContourWipe --episodes 36 \
-        --batch 36 --set scene.part=$p --out $data/$p > "$OUT/demos_$p.txt" 2>&1 &
+        --batch 36 --set scene.part=$p --out $data/$p > "runs/demos_$p.txt" 2>&1 &
     done; wait
-    grep -h -E "success_rate|rollout_seconds" "$OUT"/demos_*.txt
+    cat runs/demos_*.txt 2>/dev/null | grep -E "success_rate|seconds" > "$OUT/vttb_demos.txt"
     job="python3 -m train.vttb --config=configs/vttb.py:gpu --config.data_dir=$data $VTTB_ARGS"
     filter() { stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "step/s|Warning|^$"; }
     XLA_PYTHON_CLIENT_MEM_FRACTION=0.75 $job --config.workdir=$work --config.models=$models \
@@ -109,10 +109,11 @@ case "$1" in
         rm -rf runs/gpu_eval_$p; cp -r $run runs/gpu_eval_$p
         video=0; [ $p = ${seen%%,*} ] && video=2   # the report's video: the first part's
         $job --config.model=$m --config.workdir=runs/gpu_eval_$p --config.evaluate.seen=$p \
-          --config.evaluate.unseen= --config.video_episodes=$video 2>&1 | filter > "$OUT/eval_$p.txt" &
+          --config.evaluate.unseen= --config.video_episodes=$video 2>&1 | filter > "runs/eval_$p.txt" &
       done; wait
+      cat runs/eval_*.txt > "$OUT/vttb_eval_$m.txt"   # $OUT returns at most 8 files
       cp runs/gpu_eval_${seen%%,*}/video_episodes.npz $run/
-      grep -h "completed" "$OUT"/eval_*.txt | tee -a "$OUT/vttb_eval.txt"
+      grep -h "completed" "$OUT/vttb_eval_$m.txt"
       python3 - $run $seen,$unseen <<'PY'
 import json, sys
 run, parts = sys.argv[1], sys.argv[2].split(",")

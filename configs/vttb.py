@@ -40,7 +40,7 @@ def get_config(size: str = "cpu") -> config_dict.ConfigDict:
       tactile_max_depth=2e-3,        # m of depth difference at 1 in the tactile input
       learning_rate=1e-5 if gpu else 3e-4,   # seed 004: Adam, 1e-5
       batch_size=16,                 # seed 004
-      steps=20_000 if gpu else 300,  # the seed: 200 epochs (of its 144 demos x 5 subsets)
+      steps=20_000 if gpu else 1000,  # the seed: 200 epochs (of its 144 demos x 5 subsets)
       validation_episodes=4 if gpu else 2,   # the last episodes of each part's recording (4 x 4 = 16 of 144)
       validation_samples=256 if gpu else 32,  # of them, evenly spaced
       validate_every=500 if gpu else 50,
@@ -51,8 +51,8 @@ def get_config(size: str = "cpu") -> config_dict.ConfigDict:
           seen=",".join(contour_wipe.SEEN_PARTS),
           unseen=",".join(contour_wipe.UNSEEN_PARTS) if gpu else "chest",
           poses="supine,prone,flexed,lateral" if gpu else "supine,flexed",
-          trials=20 if gpu else 2,   # per part and pose (seed 004 IV-B: 20 per part)
-          batch=80 if gpu else 4,    # episodes simulated at once
+          trials=20 if gpu else 4,   # per part and pose (seed 004 IV-B: 20 per part)
+          batch=80 if gpu else 8,    # episodes simulated at once
           episode_length=0,          # policy steps; 0: the dataset's
           checkpoint="best",         # seed 004: the lowest validation loss
       ),
