@@ -47,6 +47,11 @@ def default_config() -> config_dict.ConfigDict:
       pad_half_thickness=0.002,  # m
       pad_friction=1.0,
       grasp_squeeze=3e-4,        # m, nominal pad penetration into the handle per side
+      # the compliant grasp's reflected inertia (the gel pads' moving mass): with 0.01 kg and
+      # 1e-4 kg m^2 its springs and dampers diverged under explicit Euler at 5 ms with a
+      # 10 mm peg (168 of 200 C MuJoCo episodes; tests/test_peg_blowup.py)
+      grasp_armature_translation=0.1,   # kg, on grasp_x/y/z
+      grasp_armature_rotation=1e-3,     # kg m^2, on grasp_rx/ry/rz
       handle_half_height=0.012,  # m
       start_height=0.010,        # m, peg tip above the hole surface at the home pose
       peg_taper=1.0,             # tip width / top width of the shaft (< 1: a tapering pen)
@@ -90,6 +95,12 @@ def validate(cfg: config_dict.ConfigDict) -> None:
                      f"got {cfg.round_segments}")
   if not 0 < cfg.grasp_squeeze <= 1.5e-3:
     raise ValueError(f"grasp_squeeze must be in (0, 0.0015] m, got {cfg.grasp_squeeze}")
+  if not 0 < cfg.grasp_armature_translation <= 1.0:
+    raise ValueError(f"grasp_armature_translation must be in (0, 1] kg, got "
+                     f"{cfg.grasp_armature_translation}")
+  if not 0 < cfg.grasp_armature_rotation <= 0.01:
+    raise ValueError(f"grasp_armature_rotation must be in (0, 0.01] kg m^2, got "
+                     f"{cfg.grasp_armature_rotation}")
   if not 0.1 <= cfg.pad_friction <= 2.0:
     raise ValueError(f"pad_friction must be in [0.1, 2.0], got {cfg.pad_friction}")
   if cfg.timestep <= 0 or cfg.timestep > 0.005:
@@ -249,7 +260,8 @@ def build_xml(cfg: config_dict.ConfigDict) -> str:
   hand_joints = _joint_block("hand", None, [80, 80, 80, 2, 2, 2],
                              [0.0, 0.0, 0.0, 0.02, 0.02, 0.02])
   grasp_joints = _joint_block("grasp", None, [30, 30, 30, 0.05, 0.05, 0.05],
-                              [0.01, 0.01, 0.01, 1e-4, 1e-4, 1e-4])
+                              [cfg.grasp_armature_translation] * 3
+                              + [cfg.grasp_armature_rotation] * 3)
   hand_z = home_height(cfg) + GRIPPER_BELOW_HAND
 
   hole_default = (f'<geom conaffinity="{_HOLE_BIT}" solref="0.005 1" solimp="0.95 0.99 0.001" '

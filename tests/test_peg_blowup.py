@@ -1,0 +1,61 @@
+"""The 10 mm peg stays stable at the residual job's 5 ms physics step (issue 57).
+
+C MuJoCo is the reference: 200 episodes from the env's own resets (random hole offsets),
+each pushing the hand toward the hole and down with uniform noise on all six action
+dimensions (the residual job's 4 mm and 0.02 rad per 0.1 s step, 80 steps), as a
+residual policy exploring does. A blow-up is the env's: a non-finite or |qvel| > 50
+state. The same probe with the grasp's former inertia (0.01 kg, 1e-4 kg m^2) blows up in
+most episodes, which is what the test's control checks.
+"""
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_tactile import envs
+
+RESIDUAL_ENV = {"ctrl_dt": 0.1, "episode_length": 80, "scene.timestep": 0.005,
+                "action_scale.position": 0.004, "scene.peg_size": 0.010}
+
+
+def push_and_wiggle_blowups(overrides: dict, episodes: int, seed: int = 0) -> int:
+  env = envs.make("PegInsertion", **{**RESIDUAL_ENV, **overrides})
+  m, cfg = env.mj_model, env.config
+  starts = jax.device_get(jax.jit(jax.vmap(env.reset))(
+      jax.random.split(jax.random.PRNGKey(seed), episodes)).pipeline_state)
+  hand = np.asarray(env._hand_ctrl)
+  scale = np.array([cfg.action_scale.position] * 3 + [cfg.action_scale.rotation] * 3)
+  tip = m.site("peg_tip").id
+  substeps = int(round(cfg.ctrl_dt / m.opt.timestep))
+  rng = np.random.default_rng(seed)
+  d = mujoco.MjData(m)
+  blowups = 0
+  for e in range(episodes):
+    mujoco.mj_resetData(m, d)
+    d.qpos[:], d.ctrl[:] = starts.qpos[e], starts.ctrl[e]
+    d.mocap_pos[:], d.mocap_quat[:] = starts.mocap_pos[e], starts.mocap_quat[e]
+    mujoco.mj_forward(m, d)
+    target = d.ctrl[hand].copy()
+    for _ in range(cfg.episode_length):
+      toward_hole = np.clip((d.mocap_pos[0, :2] - d.site_xpos[tip, :2]) / 0.004, -1, 1)
+      push = np.concatenate([toward_hole, [-1.0, 0.0, 0.0, 0.0]])
+      target = target + np.clip(push + rng.uniform(-1, 1, 6), -1, 1) * scale
+      d.ctrl[hand] = target
+      for _ in range(substeps):
+        mujoco.mj_step(m, d)
+      if not np.all(np.isfinite(d.qvel)) or np.max(np.abs(d.qvel)) > cfg.blowup_velocity:
+        blowups += 1
+        break
+  return blowups
+
+
+@pytest.mark.slow   # ~45 s of C MuJoCo on 2 cores, ~10 s for the batched reset
+def test_the_10mm_peg_never_blows_up_in_200_episodes_at_5ms():
+  assert push_and_wiggle_blowups({}, 200) == 0
+
+
+@pytest.mark.slow
+def test_the_probe_finds_the_former_grasp_inertia_unstable():
+  former = {"scene.grasp_armature_translation": 0.01, "scene.grasp_armature_rotation": 1e-4}
+  assert push_and_wiggle_blowups(former, 40) >= 10
