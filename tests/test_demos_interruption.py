@@ -303,7 +303,7 @@ def _run_and_kill(command, out, when, env):
 
 @pytest.mark.slow
 def test_sigkill_at_random_points_leaves_a_complete_or_refused_dataset(tmp_path):
-  """12 SIGKILLs at random points of a tiny generation (3 episodes, one per batch): at a
+  """8 SIGKILLs at random points of a tiny generation (3 episodes, one per batch): at a
   random time, just after a random file landed, or inside a random atomic write. A killed
   directory is resumed by the next run, itself killed at random. After every run the
   dataset is complete, or refused by every loader with a message: never a silent partial."""
@@ -318,7 +318,7 @@ def test_sigkill_at_random_points_leaves_a_complete_or_refused_dataset(tmp_path)
   whole = time.monotonic() - t
   _assert_complete(str(tmp_path / "warm"), 3)
   out, outcomes = str(tmp_path / "d0"), []
-  for kill in range(12):   # 20 until 2026-12-22: 8.5 min of the full suite's 30
+  for kill in range(8):   # 20, then 12 until 2026-12-22 (346 s of the full suite's 34 min)
     resume = demos.dataset_state(out) == "incomplete"
     if demos.dataset_state(out) == "complete":
       out = str(tmp_path / f"d{kill}")
@@ -340,4 +340,4 @@ def test_sigkill_at_random_points_leaves_a_complete_or_refused_dataset(tmp_path)
     _assert_complete(out, 3)
     assert manifest.temporary_files(out) == []
   print(f"warm run {whole:.0f} s; (when, resumed, killed, temporaries left, state):", outcomes)
-  assert sum(o[2] for o in outcomes) >= 6, outcomes   # most runs were really killed
+  assert sum(o[2] for o in outcomes) >= 4, outcomes   # most runs were really killed
