@@ -41,7 +41,7 @@ def get_config(size: str = "cpu") -> config_dict.ConfigDict:
       learning_rate=1e-5 if gpu else 3e-4,   # seed 004: Adam, 1e-5
       batch_size=16,                 # seed 004
       steps=20_000 if gpu else 1000,  # the seed: 200 epochs (of its 144 demos x 5 subsets)
-      validation_episodes=4 if gpu else 2,   # the last episodes of each part's recording (4 x 4 = 16 of 144)
+      validation_episodes=4 if gpu else 2,   # last episodes of each part (4 x 4 = 16 of 144)
       validation_samples=256 if gpu else 32,  # of them, evenly spaced
       validate_every=500 if gpu else 50,
       log_every=100 if gpu else 25,
