@@ -56,6 +56,7 @@ def test_the_10mm_peg_never_blows_up_in_200_episodes_at_5ms():
 
 
 @pytest.mark.slow
-def test_the_probe_finds_the_former_grasp_inertia_unstable():
+def test_the_probe_finds_the_former_grasp_inertia_unstable(tmp_path, monkeypatch):
+  monkeypatch.chdir(tmp_path)   # MuJoCo writes its instability warnings to ./MUJOCO_LOG.TXT
   former = {"scene.grasp_armature_translation": 0.01, "scene.grasp_armature_rotation": 1e-4}
   assert push_and_wiggle_blowups(former, 20) >= 5   # the probe: 168 of 200
