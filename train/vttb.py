@@ -91,9 +91,9 @@ def eval_env(config: config_dict.ConfigDict, part: str) -> contour_wipe.ContourW
   return envs.make("ContourWipe", **overrides)
 
 
-def part_settings(config) -> dict:
-  """What one part's evaluation depends on (not which other parts are evaluated)."""
-  settings = {**config.evaluate.to_dict(), "seed": config.seed}
+def part_settings(settings: dict) -> dict:
+  """Of the evaluation's `settings`, what one part's result depends on (not which other
+  parts are evaluated)."""
   return {k: v for k, v in settings.items() if k not in ("seen", "unseen")}
 
 
@@ -177,7 +177,7 @@ def train_model(config: config_dict.ConfigDict, name: str, workdir: str,
                        progress=progress, started=t0)
   path = os.path.join(workdir, EVALUATION)
   settings = {**config.evaluate.to_dict(), "seed": config.seed}
-  per_part = part_settings(config)
+  per_part = part_settings(settings)
   saved = files.read_json(path) if os.path.exists(path) else None
   if saved is not None and saved.get("settings") == settings:
     evaluation = saved              # a rerun with the same evaluation only re-reports

@@ -499,7 +499,6 @@ class ContourWipe(mjx_env.MjxEnv):
     lim = jnp.array([cfg.workspace_radius] * 3 + [cfg.max_tilt] * 2 + [jnp.pi])
     return jnp.clip(jnp.concatenate([pos - jnp.asarray(self._home), euler_xyz(rot)]), -lim, lim)
 
-
   def delta_action(self, data: mjx.Data, goal_pos: jax.Array, goal_rot: jax.Array) -> jax.Array:
     """[6] the action (unclipped) that `action_to_target` turns into world pose `goal_pos`
     [3], `goal_rot` [3, 3] from the current end-effector pose, in `action_frame` (rotations
@@ -512,6 +511,7 @@ class ContourWipe(mjx_env.MjxEnv):
       delta_pos, delta_rot = goal_pos - now_pos, goal_rot @ now_rot.T
     return jnp.concatenate([delta_pos / cfg.max_translation,
                             rotation_vector(delta_rot) / cfg.max_rotation])
+
   def step(self, state: State, action: jax.Array) -> State:
     cfg = self._config
     target = self.action_to_target(state.pipeline_state, action)
