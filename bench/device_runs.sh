@@ -4,7 +4,8 @@
 #   bash bench/device_runs.sh sim_profile [inserting|grasped]
 #   bash bench/device_runs.sh sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15
 #   bash bench/device_runs.sh residual_variant residual_task|residual_expert|residual_hybrid_A|residual_hybrid_TA
-#   VTTB_MODELS=vttb VTTB_ARGS="--config.steps=5000" [VTTB_SEEN=a,b VTTB_UNSEEN=c] bash bench/device_runs.sh vttb
+#   VTTB_MODELS=vttb VTTB_ARGS="--config.steps=5000" [VTTB_SEEN=a,b VTTB_UNSEEN=c]
+#     [VTTB_TRAIN_ONLY=1 VTTB_TRAIN_TIMEOUT=s] bash bench/device_runs.sh vttb
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
 # Before it, install the carried wheels; carry .gl too for the video (NOTES.md, Tooling).
 set -o pipefail
@@ -72,6 +73,8 @@ case "$1" in
       residual_rest15) seen="({'scene.peg_size': 0.015},)"; unseen="($tilt_misalign)" ;;
       residual_rest2) unseen="($tilt_misalign)" ;;   # seen 20 mm again
     esac
+    # RESIDUAL_SEEN / RESIDUAL_UNSEEN (tuples of override dicts) replace the part's conditions
+    seen=${RESIDUAL_SEEN:-$seen}; unseen=${RESIDUAL_UNSEEN:-$unseen}
     timeout ${RESIDUAL_TIMEOUT:-560} python3 -m train.residual --config=configs/residual.py:gpu \
       --config.workdir=$work --config.demos.dir=$demos \
       --config.demos.episodes=256 --config.demos.batch=256 \
@@ -101,8 +104,12 @@ case "$1" in
     cat runs/demos_*.txt 2>/dev/null | grep -E "success_rate|seconds" > "$OUT/vttb_demos.txt"
     job="python3 -m train.vttb --config=configs/vttb.py:gpu --config.data_dir=$data $VTTB_ARGS"
     filter() { stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "step/s|Warning|^$"; }
-    XLA_PYTHON_CLIENT_MEM_FRACTION=0.75 $job --config.workdir=$work --config.models=$models \
-      --config.evaluate.trials=0 2>&1 | filter | tee "$OUT/vttb_train.log" | tail -20
+    # VTTB_TRAIN_TIMEOUT (s) cuts training short (it resumes from its latest checkpoint in
+    # the next call of a warm machine); VTTB_TRAIN_ONLY=1 stops after it
+    XLA_PYTHON_CLIENT_MEM_FRACTION=0.75 timeout ${VTTB_TRAIN_TIMEOUT:-3000} $job \
+      --config.workdir=$work --config.models=$models --config.evaluate.trials=0 2>&1 \
+      | filter | tee "$OUT/vttb_train.log" | tail -20
+    [ -n "$VTTB_TRAIN_ONLY" ] && exit 0
     for m in ${models//,/ }; do
       run=$work; [ "${models//,/}" != "$models" ] && run=$work/$m
       for p in ${seen//,/ } ${unseen//,/ }; do

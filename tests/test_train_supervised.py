@@ -117,6 +117,18 @@ def test_interrupted_and_resumed_run_equals_an_uninterrupted_one(problem, tmp_pa
   np.testing.assert_array_equal(best_a["params"]["w"], best_b["params"]["w"])
 
 
+def test_a_finished_run_resumed_reads_its_validation_loss_back_without_validating(problem,
+                                                                                tmp_path):
+  full = _fit(problem, tmp_path)
+  assert set(full.timing) == {"train_s", "validation_s", "checkpoint_s"}
+  assert all(v > 0 for v in full.timing.values())
+  calls = []
+  counted = dict(problem, validate=lambda s: calls.append(1) or problem["validate"](s))
+  again = _fit(counted, tmp_path)
+  assert calls == [] and again.val_loss == full.val_loss
+  assert again.timing == {"train_s": 0.0, "validation_s": 0.0, "checkpoint_s": 0.0}
+
+
 def test_best_checkpoint_has_the_lowest_validation_loss(problem, tmp_path):
   out = _fit(problem, tmp_path)
   trace, val = _numpy_trace(problem)

@@ -120,6 +120,20 @@ class RunDirectory:
     self._csv.writerow([step] + [scalars.get(c, "") for c in self._columns])
     self._csv_file.flush()
 
+  def logged(self, step: int, column: str) -> float | None:
+    """The last value metrics.csv holds for `column` at `step`; None if it holds none."""
+    self._csv_file.flush()
+    with open(self._csv_file.name, newline="") as f:
+      rows = list(csv.reader(f))
+    header, value = rows[0], None
+    if column not in header:
+      return None
+    at = header.index(column)
+    for row in rows[1:]:
+      if row and row[0] == str(step) and row[at] != "":
+        value = float(row[at])
+    return value
+
   def write_json(self, name: str, content: dict) -> None:
     files.write_json(os.path.join(self.workdir, name), content, indent=2)
 

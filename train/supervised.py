@@ -40,6 +40,9 @@ class Outcome(NamedTuple):
   val_loss: float | None       # validation loss of `state`; None without `validate`
   best_step: int | None        # step of the best checkpoint; None without `validate`
   best_val_loss: float | None
+  # seconds this call spent in the train steps (with batch building), validation and
+  # checkpoint writes (latest and best)
+  timing: dict | None = None
 
 
 def open_run(workdir: str, config: config_dict.ConfigDict, fixed: tuple[str, ...],
@@ -105,38 +108,55 @@ def fit(run: RunDirectory, state, train_step: Callable, batch_of: Callable, *,
              disable=not progress)
   loss, val_loss, validated = float("nan"), None, None
   order_epoch, order = None, None
+  timing = {"train_s": 0.0, "validation_s": 0.0, "checkpoint_s": 0.0}
+  first_step = int(state.step)
   try:
     for step in range(int(state.step), total_steps):
       epoch, i = divmod(step, steps_per_epoch)
       if epoch != order_epoch:
         order_epoch = epoch
         order = np.random.default_rng([config.seed, epoch]).permutation(num_samples)
+      t_step = time.perf_counter()
       batch = data_parallel.shard_batch(batch_of(order[i * batch_size:(i + 1) * batch_size]),
                                         mesh)
       state, loss = train_step(state, batch)
       loss = float(loss)
+      timing["train_s"] += time.perf_counter() - t_step
       run.check_finite(loss, step)
       done = step + 1
       last = done == total_steps
       scalars = {}
       if validate and (done % config.validate_every == 0 or last):
+        t_val = time.perf_counter()
         val_loss, validated = float(validate(state)), done
+        timing["validation_s"] += time.perf_counter() - t_val
+        t_save = time.perf_counter()
         best.offer(done, state, val_loss)
+        timing["checkpoint_s"] += time.perf_counter() - t_save
         scalars["val_loss"] = val_loss
       if done % config.log_every == 0 or last or scalars:
         run.log(done, epoch=epoch, train_loss=loss, seconds=time.perf_counter() - t0, **scalars)
         bar.set_postfix(loss=f"{loss:.4f}")
       if done % config.checkpoint_every == 0 or last:
+        t_save = time.perf_counter()
         run.save(done, state)
+        timing["checkpoint_s"] += time.perf_counter() - t_save
       bar.update(1)
     if validate and validated != int(state.step):   # a finished run, resumed: nothing ran
-      val_loss = float(validate(state))
+      val_loss = run.logged(int(state.step), "val_loss")   # saves a compile where logged
+      if val_loss is None:
+        val_loss = float(validate(state))
   finally:
     bar.close()
     if best:
       best.close()
+  ran = int(state.step) - first_step
+  if ran:
+    print(f"[{job}] {ran} steps: {timing['train_s']:.1f} s training (the first step's "
+          f"compile included), {timing['validation_s']:.1f} s validating, "
+          f"{timing['checkpoint_s']:.1f} s writing checkpoints")
   return Outcome(state, loss, val_loss, best.step if best else None,
-                 best.val_loss if best and math.isfinite(best.val_loss) else None)
+                 best.val_loss if best and math.isfinite(best.val_loss) else None, timing)
 
 
 def restore_checkpoint(workdir: str, which: str = "latest") -> tuple[int, dict]:

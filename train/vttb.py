@@ -111,6 +111,7 @@ def evaluate(config, name: str, params, norm: vttb.Normalization, workdir: str,
     if part in done["parts"]:
       summaries[part], traces[part] = done["parts"][part], done["force_trace"][part]
       continue
+    t_part = time.perf_counter()
     env = eval_env(config, part)
     evaluator = vttb.make_evaluator(env, name, config.model_config, norm, config.stride,
                                     config.tactile_max_depth, config.evaluate.batch)
@@ -127,7 +128,8 @@ def evaluate(config, name: str, params, norm: vttb.Normalization, workdir: str,
     s = summaries[part]
     print(f"[vttb] {name} {part}: completed {100 * s['completed']['rate']:.0f}%, partial "
           f"{100 * s['partial']['rate']:.0f}%, failed {100 * s['failed']['rate']:.0f}% of "
-          f"{s['episodes']}; force mean {s['force_mean']:.2f} N, p99 {s['force_p99']:.2f} N")
+          f"{s['episodes']}; force mean {s['force_mean']:.2f} N, p99 {s['force_p99']:.2f} N "
+          f"({time.perf_counter() - t_part:.0f} s with the compile)")
     if save is not None:
       save({"parts": {**done["parts"], **summaries},
             "force_trace": {**done["force_trace"], **traces}})
@@ -158,7 +160,7 @@ def train_model(config: config_dict.ConfigDict, name: str, workdir: str,
         f"training, {val.num_episodes} held out; parts {', '.join(sorted(set(data.part)))}")
 
   model = vttb_registry.make_policy_model(name, model_config)
-  params = model.init(jax.random.PRNGKey(config.seed), batch_of(np.arange(2)))
+  params = jax.jit(model.init)(jax.random.PRNGKey(config.seed), batch_of(np.arange(2)))
   tx = optax.adam(config.learning_rate)
   state = TrainState(jnp.zeros((), jnp.int32), params, tx.init(params))
   run_config = config_dict.ConfigDict({**config.to_dict(), "model": name, "models": ""})
@@ -195,7 +197,7 @@ def train_model(config: config_dict.ConfigDict, name: str, workdir: str,
   metrics = {"model": name, "step": int(out.state.step), "val_loss": out.val_loss,
              "best_step": out.best_step, "best_val_loss": out.best_val_loss,
              "evaluation": evaluation, "seconds": time.perf_counter() - t0,
-             "device": str(jax.devices()[0])}
+             "timing": out.timing, "device": str(jax.devices()[0])}
   run.write_json("final_metrics.json", metrics)
   run.close()
   return metrics
