@@ -76,13 +76,13 @@ def bench_closed_loop(env, model_config, envs: int) -> dict:
                                                                        data)
   norm = vttb.Normalization(jnp.zeros(7), jnp.ones(7), jnp.zeros(6), jnp.ones(6))
   evaluator = vttb.make_evaluator(env, "vttb", model_config, norm, 5, 2e-3, envs)
-  keys = jax.random.split(jax.random.PRNGKey(0), envs)
-  pose = jnp.zeros((), jnp.int32)
+  starts = {"key": jax.random.split(jax.random.PRNGKey(0), envs),
+            "pose": jnp.zeros((envs,), jnp.int32)}
   t = time.perf_counter()
-  jax.block_until_ready(evaluator(params, pose, keys))
+  jax.block_until_ready(evaluator(params, None, starts))
   compile_s = time.perf_counter() - t
   t = time.perf_counter()
-  jax.block_until_ready(evaluator(params, pose, keys))
+  jax.block_until_ready(evaluator(params, None, starts))
   seconds = time.perf_counter() - t
   return {"episodes_per_s": envs / seconds, "compile_s": compile_s,
           "env_steps_per_s": envs * env.config.episode_length / seconds}

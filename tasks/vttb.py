@@ -134,17 +134,19 @@ def make_policy(env: contour_wipe.ContourWipe, model_name: str,
 def make_evaluator(env: contour_wipe.ContourWipe, model_name: str,
                    model_config: config_dict.ConfigDict, norm: Normalization, stride: int,
                    tactile_max_depth: float, batch: int):
-  """A jitted `(params, pose index [], keys [E = batch]) -> (metrics, traces)` of the policy in
-  `env`: per-episode metrics, and traces of every step [E, T, ...] (outcome, contact force,
-  contact, step count, qpos, mocap poses) with the same of the first state [E, ...]."""
+  """A jitted `(params, None, starts) -> (metrics, traces)` of the policy in `env`, where
+  starts = {"key": [E = batch] keys, "pose": [E] pose indices}: per-episode metrics, and
+  traces of every step [E, T, ...] (outcome, contact force, contact, step count, qpos,
+  mocap poses) with the same of the first state [E, ...]. One batch mixes poses."""
   init, policy = make_policy(env, model_name, model_config, norm, stride, tactile_max_depth)
   record = lambda s: {"outcome": s.info["outcome"], "contact_force": s.info["contact_force"],
                       "contact": s.info["contact"], "progress": s.info["progress"],
                       "step_count": s.info["step_count"],
                       "qpos": s.pipeline_state.qpos, "mocap_pos": s.pipeline_state.mocap_pos,
                       "mocap_quat": s.pipeline_state.mocap_quat}
-  run = evaluation.make_evaluator(
-      lambda key, pose: env.reset(key, randomization={"pose": pose}), env.step, policy,
+  run = evaluation.make_evaluator(   # its "keys" are the starts: vmapped, any pytree
+      lambda start, _: env.reset(start["key"], randomization={"pose": start["pose"]}),
+      env.step, policy,
       env.config.episode_length, env.config.ctrl_dt, peak=(), flags=("blowup",),
       record=batch, record_fn=record, policy_init=init, success_key="completed")
   return run
@@ -152,34 +154,34 @@ def make_evaluator(env: contour_wipe.ContourWipe, model_name: str,
 
 def evaluate_part(evaluator, params, poses: tuple[int, ...], trials: int, batch: int,
                   seed: int) -> dict[str, np.ndarray]:
-  """`trials` episodes per pose index of `poses` (E = len(poses) trials; in batches of
-  `batch`, one compile, the last batch padded): per episode its final outcome
+  """`trials` episodes per pose index of `poses` (E = len(poses) trials, poses mixed in
+  batches of `batch`, one compile, the last batch padded): per episode its final outcome
   (contour_wipe.OUTCOMES index), pose, blow-up flag and part pose (mocap_pos, mocap_quat
   [E, M, 3 | 4]); per step [E, T] the contact force (N, MuJoCo's pad-part normal force:
   the seed's F/T), contact, progress, whether the step was live, and qpos [E, T, nq]. Episode i of a
   pose draws the same start for every model, so the models' rates are paired."""
-  outs = {k: [] for k in ("outcome", "contact_force", "contact", "progress", "live", "pose",
+  outs = {k: [] for k in ("outcome", "contact_force", "contact", "progress", "live",
                           "blowup", "qpos", "mocap_pos", "mocap_quat")}
-  for pose in poses:
-    keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), pose), trials)
-    keys = keys[np.arange(trials + -trials % batch) % trials]
-    for i in range(0, len(keys), batch):
-      metrics, (traces, first) = jax.device_get(
-          evaluator(params, jnp.asarray(pose, jnp.int32), keys[i:i + batch]))
-      steps = np.asarray(traces["step_count"])                                 # [E, T]
-      live = np.diff(np.concatenate([np.zeros_like(steps[:, :1]), steps], 1), axis=1) > 0
-      outs["outcome"].append(np.asarray(traces["outcome"])[:, -1])
-      for k in ("contact_force", "contact", "progress", "qpos"):
-        outs[k].append(np.asarray(traces[k]))
-      outs["mocap_pos"].append(np.asarray(first["mocap_pos"]))
-      outs["mocap_quat"].append(np.asarray(first["mocap_quat"]))
-      outs["live"].append(live)
-      outs["blowup"].append(np.asarray(metrics["blowup"]))
-      outs["pose"].append(np.full(len(steps), pose))
-  out = {k: np.concatenate(v) for k, v in outs.items()}
-  padded = trials + -trials % batch
-  keep = np.concatenate([np.arange(trials) + j * padded for j in range(len(poses))])
-  return {k: v[keep] for k, v in out.items()}
+  keys = jnp.concatenate([jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), pose),
+                                           trials) for pose in poses])
+  pose_of = np.repeat(np.asarray(poses, np.int32), trials)                # [E]
+  count = len(pose_of)
+  padded = np.arange(count + -count % batch) % count    # the last batch repeats the first
+  for i in range(0, len(padded), batch):
+    at = padded[i:i + batch]
+    metrics, (traces, first) = jax.device_get(
+        evaluator(params, None, {"key": keys[at], "pose": jnp.asarray(pose_of[at])}))
+    steps = np.asarray(traces["step_count"])                                   # [E, T]
+    live = np.diff(np.concatenate([np.zeros_like(steps[:, :1]), steps], 1), axis=1) > 0
+    outs["outcome"].append(np.asarray(traces["outcome"])[:, -1])
+    for k in ("contact_force", "contact", "progress", "qpos"):
+      outs[k].append(np.asarray(traces[k]))
+    outs["mocap_pos"].append(np.asarray(first["mocap_pos"]))
+    outs["mocap_quat"].append(np.asarray(first["mocap_quat"]))
+    outs["live"].append(live)
+    outs["blowup"].append(np.asarray(metrics["blowup"]))
+  out = {k: np.concatenate(v)[:count] for k, v in outs.items()}
+  return {**out, "pose": pose_of}
 
 
 def _cell(count: int, n: int) -> dict:
