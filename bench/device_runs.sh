@@ -5,7 +5,7 @@
 #   bash bench/device_runs.sh sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15
 #   bash bench/device_runs.sh residual_variant residual_task|residual_expert|residual_hybrid_A|residual_hybrid_TA
 #   VTTB_MODELS=vttb VTTB_ARGS="--config.steps=5000" [VTTB_SEEN=a,b VTTB_UNSEEN=c]
-#     [VTTB_TRAIN_ONLY=1 VTTB_TRAIN_TIMEOUT=s] bash bench/device_runs.sh vttb
+#     [VTTB_TRAIN_ONLY=1 VTTB_TRAIN_TIMEOUT=s VTTB_PROFILE=1] bash bench/device_runs.sh vttb
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
 # Before it, install the carried wheels; carry .gl too for the video (NOTES.md, Tooling).
 set -o pipefail
@@ -102,6 +102,9 @@ case "$1" in
         --batch 36 --set scene.part=$p --out $data/$p > "runs/demos_$p.txt" 2>&1 &
     done; wait
     cat runs/demos_*.txt 2>/dev/null | grep -E "success_rate|seconds" > "$OUT/vttb_demos.txt"
+    # VTTB_PROFILE=1: where a train step goes (bench.vttb_train_profile, ~4 seed-size compiles)
+    [ -n "$VTTB_PROFILE" ] && python3 -m bench.vttb_train_profile --data_dir $data --size gpu \
+      2>&1 | grep -v Warning | tee "$OUT/vttb_profile.txt"
     job="python3 -m train.vttb --config=configs/vttb.py:gpu --config.data_dir=$data $VTTB_ARGS"
     filter() { stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "step/s|Warning|^$"; }
     # VTTB_TRAIN_TIMEOUT (s) cuts training short (it resumes from its latest checkpoint in
