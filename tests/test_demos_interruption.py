@@ -257,20 +257,20 @@ def test_validate_never_crashes_and_names_the_fix(tmp_path, capsys):
 
 def test_ensure_demos_refuses_an_interrupted_or_other_dataset(tmp_path, capsys, fake_rollout):
   from configs import residual as residual_config
-  from train import residual
+  from train import peg_memory
   out = str(tmp_path / "d")
   fake_rollout.append(1)
   _cli(capsys, "--out", out, "--episodes", "2", "--embodiment", "demonstrator")
   cfg = residual_config.get_config()
   cfg.demos.dir, cfg.demos.episodes, cfg.demos.generate = out, 2, True
   with pytest.raises(manifest.DatasetError, match=f"resume it with: .* --out {out} --resume"):
-    residual.ensure_demos(cfg, audio=False, progress=False)   # never trains on 1 of 2
+    peg_memory.ensure_demos(cfg, audio=False, progress=False)   # never trains on 1 of 2
   fake_rollout.clear()
   assert _cli(capsys, "--out", out, "--resume")[0] == 0
-  residual.ensure_demos(cfg, audio=False, progress=False)
+  peg_memory.ensure_demos(cfg, audio=False, progress=False)
   cfg.demos.episodes = 16
   with pytest.raises(ValueError, match="demos.episodes: dataset 2, config 16"):
-    residual.ensure_demos(cfg, audio=False, progress=False)
+    peg_memory.ensure_demos(cfg, audio=False, progress=False)
 
 
 def _run_and_kill(command, out, when, env):

@@ -151,6 +151,11 @@ def test_randomization_stays_in_its_ranges():
   np.testing.assert_allclose(again.pipeline_state.qpos, drawn.pipeline_state.qpos, atol=1e-6)
   with pytest.raises(ValueError, match="peg_size.*allowed"):
     seen.randomization_values({"peg_size": 0.01})
+  # a fixed offset direction (train.tameso's four starts) keeps each episode's magnitude
+  fixed = {**runtime, "hole_offset_direction": np.float32(np.pi / 2)}
+  turned = jax.jit(jax.vmap(seen.reset, in_axes=(0, None)))(keys, fixed).info["hole_pos"]
+  np.testing.assert_allclose(turned[:, 0], 0.0, atol=1e-7)
+  np.testing.assert_allclose(turned[:, 1], r, rtol=1e-5)
 
 
 def test_scene_tactile_matches_c_mujoco_with_the_peg_on_the_rim(env):

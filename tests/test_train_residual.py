@@ -14,7 +14,7 @@ import pytest
 from configs import residual as residual_config
 from mjx_tactile.datasets import windows
 from tests.residual_fixtures import synthetic_demos
-from train import residual, run_directory
+from train import peg_memory, residual, run_directory
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -22,10 +22,10 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 def test_cli_refuses_unknown_keys_listing_the_valid_ones():
   cfg = residual_config.get_config()
   with pytest.raises(SystemExit, match=r"'ppo.num_env'; valid keys under ppo: .*ppo.num_envs"):
-    residual.check_override_keys(["--config.ppo.num_env=3"], cfg)
+    peg_memory.check_override_keys(["--config.ppo.num_env=3"], cfg)
   with pytest.raises(SystemExit, match="unknown config key 'bogus'; valid keys: .*ppo.num_envs"):
-    residual.check_override_keys(["--config.bogus=1"], cfg)
-  residual.check_override_keys(["--config.ppo.num_envs=8", "--resume"], cfg)
+    peg_memory.check_override_keys(["--config.bogus=1"], cfg)
+  peg_memory.check_override_keys(["--config.ppo.num_envs=8", "--resume"], cfg)
 
 
 def test_missing_dataset_message_gives_the_exact_command(tmp_path):
@@ -34,7 +34,7 @@ def test_missing_dataset_message_gives_the_exact_command(tmp_path):
   cfg.demos.generate = False
   with pytest.raises(FileNotFoundError, match=r"python -m mjx_tactile\.demos --env PegInsertion "
                      r"--embodiment demonstrator --episodes 16 --batch 16 --out .*none"):
-    residual.ensure_demos(cfg, audio=False, progress=False)
+    peg_memory.ensure_demos(cfg, audio=False, progress=False)
 
 
 @pytest.mark.slow   # trains the masked trajectory encoder twice
@@ -47,14 +47,14 @@ def test_encoder_checkpoint_of_another_config_is_refused_naming_the_key(tmp_path
   cfg.task.history = 3
   cfg.task.reward.ot_window = 3
   demos = synthetic_demos(np.random.default_rng(5), d=5, t=6)
-  encoder = residual.train_encoder(cfg, demos, ctrl_dt=0.1)
+  encoder = peg_memory.train_encoder(cfg, demos, ctrl_dt=0.1)
   assert encoder.window == 3
   memory = windows.memory_windows(demos, 3, encoder.pad)
   features = encoder.encode(jax.tree.map(jnp.asarray, memory))
   assert features.shape == (30, 16) and np.isfinite(np.asarray(features)).all()
   cfg.prior.encoder_config.model.layers = 2
   with pytest.raises(ValueError, match=r"model\.layers: checkpoint 1, config 2"):
-    residual.train_encoder(cfg, demos, ctrl_dt=0.1)
+    peg_memory.train_encoder(cfg, demos, ctrl_dt=0.1)
 
 
 def test_a_workdir_of_another_config_is_refused_naming_the_key(tmp_path):
@@ -97,8 +97,8 @@ def test_run_clears_jax_caches_after_each_trained_variant(tmp_path, monkeypatch)
   cfg.workdir = str(tmp_path)
   cfg.variants = ("prior", "residual_task", "residual_hybrid", "ppo")
   calls = []
-  monkeypatch.setattr(residual, "ensure_demos", lambda *a, **k: "cmd")
-  monkeypatch.setattr(residual, "build_prior", lambda *a, **k: None)
+  monkeypatch.setattr(residual.peg_memory, "ensure_demos", lambda *a, **k: "cmd")
+  monkeypatch.setattr(residual.peg_memory, "build_prior", lambda *a, **k: None)
   monkeypatch.setattr(residual.task, "env_for_variant", lambda *a, **k: None)
   monkeypatch.setattr(residual.ppo, "train",
                       lambda env, cfg, run_dir, name, *a, **k:

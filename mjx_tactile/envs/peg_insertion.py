@@ -185,10 +185,15 @@ class PegInsertion(mjx_env.MjxEnv):
   def reset(self, rng: jax.Array, randomization: dict | None = None) -> State:
     """A fresh episode. `randomization` optionally replaces config values of
     RUNTIME_RANDOMIZATION with (traceable) scalars, so one compiled reset serves several
-    evaluation conditions of the same scene."""
+    evaluation conditions of the same scene, and may hold "hole_offset_direction" (rad, a
+    traceable scalar) to fix the hole offset's direction in place of its draw (seed 001's
+    trials from four initial directions)."""
+    randomization = dict(randomization or {})
+    direction = randomization.pop("hole_offset_direction", None)
     r = self.randomization_values(randomization)
     k_dir, k_mag, k_tilt_axis, k_tilt, k_grasp = jax.random.split(rng, 5)
-    angle = self._offset_direction(k_dir)
+    angle = (self._offset_direction(k_dir) if direction is None
+             else jnp.asarray(direction, jnp.float32))
     magnitude = jax.random.uniform(k_mag, (), minval=r["hole_offset_min"],
                                    maxval=r["hole_offset_max"])
     hole_pos = jnp.stack([magnitude * jnp.cos(angle), magnitude * jnp.sin(angle), 0.0])

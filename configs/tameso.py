@@ -1,0 +1,53 @@
+"""`python -m train.tameso --config=configs/tameso.py`: TaMeSo-bot's own closed-loop tables
+(seed 001, Tables 1 and 3) in simulation: the retrieval-only policy (no RL), k = 3 and a
+uniform choice among them, on the robot with its soft wrist, trials from four initial
+directions (the hole offset at 0, 90, 180 and 270 deg), the masked encoder against the
+unmasked one ("w/o mask": the autoencoder objective) on the seen pegs and the masked one on
+every unseen condition.
+
+The demonstrations, env, encoder and prior settings are `configs/residual.py`'s (the same
+preset), so the two jobs can share a dataset. The CPU default is small: 16
+demonstrations, 4 episodes per direction, the 20 mm peg seen and the 3 deg hole tilt
+unseen. `configs/tameso.py:gpu` is the seed's table: 15 and 20 mm seen; 25 mm, 10 mm,
+15 mm with a 3 deg tilt and 15 mm with a 10 deg misalignment unseen; 250 episodes per
+direction (1000 per cell).
+"""
+
+import math
+
+from ml_collections import config_dict
+
+from configs import residual as residual_config
+
+DIRECTIONS_DEG = (0.0, 90.0, 180.0, 270.0)
+
+
+def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
+  if preset not in ("cpu", "gpu"):
+    raise ValueError(f"preset must be 'cpu' or 'gpu', got {preset!r}")
+  gpu = preset == "gpu"
+  base = residual_config.get_config(preset)
+  cfg = config_dict.create(
+      workdir="runs/tameso",
+      seed=0,
+      demos=base.demos,
+      env=base.env,
+      task=base.task,
+      ppo=base.ppo,   # only the policy network's shape (the evaluator's residual, scaled to 0)
+      prior=base.prior,
+      # encoder name -> train.masked_encoder objective; "unmasked" is seed 001's "w/o mask"
+      encoders=config_dict.create(masked="masked", unmasked="autoencoder"),
+      soft_wrist=True,   # TaMeSo-bot's soft wrist on the robot (the demonstrator has none)
+      evaluation=config_dict.create(
+          directions=tuple(math.radians(d) for d in DIRECTIONS_DEG),  # rad, hole offset
+          episodes_per_direction=250 if gpu else 4,
+          batch=1000 if gpu else 16,
+          seen=(residual_config.SEEN_15, residual_config.SEEN_20) if gpu
+          else (residual_config.SEEN_20,),
+          unseen=(residual_config.UNSEEN_25, residual_config.UNSEEN_10,
+                  residual_config.UNSEEN_TILT, residual_config.UNSEEN_MISALIGN) if gpu
+          else (residual_config.UNSEEN_TILT_20,),
+      ),
+  )
+  cfg.prior.update(mode="random_of_k", k=3, encoder="masked_trajectory")
+  return cfg

@@ -1,0 +1,92 @@
+"""train.tameso: bad configs refused by name, the seed's ordering computed from Wilson
+intervals, and the report's tables beside seed 001's numbers. The closed loop itself
+runs in `python -m train.tameso` (BENCHMARKS.md)."""
+
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from configs import tameso as tameso_config
+from mjx_tactile import evaluation
+from train import tameso
+
+
+def _result(encoder, split, condition, successes, n=20, directions=4):
+  per = n // directions
+  success = np.zeros(n, bool)
+  success[:successes] = True
+  out = {"success": success, "time_to_insert": np.where(success, 1.0, np.nan),
+         "peak_force": np.ones(n), "safety_stop": np.zeros(n), "blowup": np.zeros(n)}
+  by = [{"direction_deg": 90.0 * d, **evaluation.summarise(
+      {k: v[d * per:(d + 1) * per] for k, v in out.items()})} for d in range(directions)]
+  return {"encoder": encoder, "split": split, "condition": condition,
+          **evaluation.summarise(out), "by_direction": by}
+
+
+@pytest.mark.parametrize("change, match", [
+    (lambda c: c.encoders.__delattr__("masked"), "encoders must hold 'masked'"),
+    (lambda c: c.encoders.update(unmasked="contrastive"), "encoders.unmasked must be one of"),
+    (lambda c: c.prior.update(encoder="none"), "prior.encoder must be 'masked_trajectory'"),
+    (lambda c: c.evaluation.update(directions=()), "evaluation.directions"),
+    (lambda c: c.evaluation.update(directions=(0.0, math.nan)), "evaluation.directions"),
+    (lambda c: c.evaluation.update(episodes_per_direction=0), "evaluation.episodes_per_direction"),
+    (lambda c: c.evaluation.update(batch=0), "evaluation.batch"),
+    (lambda c: c.evaluation.update(seen=()), "evaluation.seen"),
+])
+def test_a_bad_config_is_refused_naming_the_field(change, match):
+  cfg = tameso_config.get_config()
+  change(cfg)
+  with pytest.raises(ValueError, match=match):
+    tameso.check_config(cfg)
+
+
+def test_both_presets_pass_and_the_gpu_one_is_the_seeds_table():
+  tameso.check_config(tameso_config.get_config())
+  gpu = tameso_config.get_config("gpu")
+  tameso.check_config(gpu)
+  ev = gpu.evaluation
+  assert len(ev.directions) * ev.episodes_per_direction >= 200   # the issue's cells
+  np.testing.assert_allclose(np.degrees(ev.directions), [0, 90, 180, 270])
+  assert (gpu.prior.mode, gpu.prior.k, gpu.soft_wrist) == ("random_of_k", 3, True)
+  assert len(ev.seen) == 2 and len(ev.unseen) == 4
+
+
+def test_the_ordering_is_computed_from_the_intervals():
+  cells = [("peg 15 mm", 18, 2), ("peg 20 mm", 10, 11), ("peg 25 mm", 2, 18)]
+  results = [_result(encoder, "seen", condition, n)
+             for condition, masked, unmasked in cells
+             for encoder, n in (("masked", masked), ("unmasked", unmasked))]
+  results.append(_result("masked", "unseen", "peg 10 mm", 5))
+  lines = tameso.ordering(results)
+  assert len(lines) == 3   # the unseen row has no unmasked partner
+  # Wilson 95%: 18/20 -> [0.699, 0.972], 2/20 -> [0.028, 0.301]: apart; 10 and 11 of 20 overlap
+  assert "peg 15 mm" in lines[0] and "**holds" in lines[0]
+  assert "peg 20 mm" in lines[1] and "**not separated" in lines[1]
+  assert "peg 25 mm" in lines[2] and "**fails" in lines[2]
+
+
+def test_the_report_puts_the_seeds_numbers_beside_ours():
+  cfg = tameso_config.get_config()
+  results = [_result("masked", "seen", "peg 15 mm", 15),
+             _result("unmasked", "seen", "peg 15 mm", 4),
+             _result("masked", "unseen", "peg 15 mm, tilt 3 deg", 8)]
+  text = tameso.report_markdown({"config": cfg.to_dict(), "results": results, "memory": "m",
+                                 "training": "peg 20 mm", "device": "cpu", "wall_seconds": 1.0})
+  assert "| masked | peg 15 mm | 75.0% [53.1, 88.8] (15/20) | 75% (15/20) |" in text
+  assert "| unmasked | peg 15 mm | 20.0% [8.1, 41.6] (4/20) | 50% (10/20) |" in text
+  assert "| peg 15 mm, tilt 3 deg | 40.0% [21.9, 61.3] (8/20) | 50% (5/10) |" in text
+  # by direction: 5 episodes each, the successes filling the first directions
+  assert "| masked | seen | peg 15 mm | 100% | 100% | 100% | 0% |" in text
+  assert "Training distribution (the memory's demonstrations): peg 20 mm." in text
+
+
+def test_an_unknown_override_lists_the_valid_keys():
+  run = subprocess.run([sys.executable, "-m", "train.tameso", "--config=configs/tameso.py",
+                        "--config.evaluation.episodes=5"], capture_output=True, text=True,
+                       env={**os.environ, "JAX_PLATFORMS": "cpu"}, timeout=120)
+  assert run.returncode != 0
+  assert "evaluation.episodes" in run.stderr and "episodes_per_direction" in run.stderr
