@@ -2,6 +2,7 @@
 intervals, and the report's tables beside seed 001's numbers. The closed loop itself
 runs in `python -m train.tameso` (BENCHMARKS.md)."""
 
+import json
 import math
 import os
 import subprocess
@@ -90,3 +91,52 @@ def test_an_unknown_override_lists_the_valid_keys():
                        env={**os.environ, "JAX_PLATFORMS": "cpu"}, timeout=120)
   assert run.returncode != 0
   assert "evaluation.episodes" in run.stderr and "episodes_per_direction" in run.stderr
+
+
+def test_the_evaluation_passes_each_direction_and_resumes_at_the_next_cell(tmp_path,
+                                                                          monkeypatch):
+  cfg = tameso_config.get_config()   # seen 20 mm; unseen 20 mm with a 3 deg tilt: one scene
+  compiled, calls = [], []
+  monkeypatch.setattr(tameso.task, "env_for_variant", lambda base, task_cfg, v, prior: prior)
+  monkeypatch.setattr(tameso.ppo, "init_params", lambda *a: (None, {"w": np.zeros(2)}))
+  monkeypatch.setattr(tameso.residual_evaluation, "make_evaluator",
+                      lambda env, *a: compiled.append(env) or env)
+
+  def fake_evaluate(evaluator, params, args, keys, batch):
+    alpha, gain, scale, randomization = args
+    assert (alpha, gain, scale) == (0.0, 1.0, 0.0)   # the prior alone
+    calls.append((evaluator, float(randomization["hole_tilt_max"])))
+    if len(calls) == stop_at[0]:
+      raise KeyboardInterrupt
+    n = len(keys)
+    # the masked prior succeeds from the first direction only, the unmasked from none
+    success = np.full(n, evaluator == "masked" and randomization["hole_offset_direction"] == 0)
+    return {"success": success, "time_to_insert": np.where(success, 1.0, np.nan),
+            "peak_force": np.ones(n), "safety_stop": np.zeros(n), "blowup": np.zeros(n)}
+
+  monkeypatch.setattr(tameso.evaluation, "evaluate", fake_evaluate)
+  priors = {"masked": "masked", "unmasked": "unmasked"}
+  stop_at = [6]   # the second cell's second direction
+  with pytest.raises(KeyboardInterrupt):
+    tameso.evaluate(cfg, priors, str(tmp_path), progress=False)
+  calls.clear(), compiled.clear()
+  stop_at[0] = -1
+  results = tameso.evaluate(cfg, priors, str(tmp_path), progress=False)
+  # the first cell (masked, seen) was kept; the second (masked, unseen: its 3 deg tilt
+  # reaching the env as a runtime value) and the third are evaluated
+  assert [c[0] for c in calls] == ["masked"] * 4 + ["unmasked"] * 4
+  assert calls[0][1] == pytest.approx(math.radians(3.0)) and calls[-1][1] == 0.0
+  assert [(r["encoder"], r["split"]) for r in results] == [
+      ("masked", "seen"), ("unmasked", "seen"), ("masked", "unseen")]
+  per = cfg.evaluation.episodes_per_direction
+  assert [d["success_rate"] for d in results[0]["by_direction"]] == [1.0, 0.0, 0.0, 0.0]
+  assert results[0]["successes"] == per and results[1]["successes"] == 0
+  assert results[0]["episodes"] == 4 * per
+  # all done: a rerun compiles and evaluates nothing; other settings evaluate again
+  calls.clear(), compiled.clear()
+  again = tameso.evaluate(cfg, priors, str(tmp_path), progress=False)
+  assert json.dumps(again, sort_keys=True) == json.dumps(results, sort_keys=True)   # nan-safe
+  assert calls == [] and compiled == []
+  cfg.evaluation.episodes_per_direction = per + 1
+  tameso.evaluate(cfg, priors, str(tmp_path), progress=False)
+  assert len(calls) == 12

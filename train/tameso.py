@@ -87,26 +87,42 @@ def build_priors(cfg, workdir: str, command: str) -> dict[str, task.Prior]:
   return priors
 
 
-def evaluate(cfg, priors: dict, progress: bool = True) -> list[dict]:
+CELLS = "cells.json"
+
+
+def _cell_key(name: str, split: str, condition: dict) -> str:
+  return f"{name} | {split} | {residual_evaluation.condition_name(condition)}"
+
+
+def evaluate(cfg, priors: dict, workdir: str, progress: bool = True) -> list[dict]:
   """The prior alone per encoder: the seen conditions with every encoder, the unseen ones
   with the masked one; per (encoder, condition) episodes_per_direction episodes from each
-  direction, the same keys for every encoder."""
+  direction, the same keys for every encoder. Each finished cell is written to
+  workdir/cells.json at once, and a rerun with the same evaluation settings reuses it (a
+  scene whose cells are all done is not compiled), so an interrupted evaluation, or one
+  split over several calls, resumes at the next cell."""
   ev = cfg.evaluation
+  settings = {"directions": list(ev.directions), "episodes_per_direction":
+              ev.episodes_per_direction, "seed": cfg.seed}
+  path = os.path.join(workdir, CELLS)
+  saved = files.read_json(path) if os.path.exists(path) else {}
+  done = saved.get("cells", {}) if saved.get("settings") == settings else {}
   conditions = [("seen", dict(c)) for c in ev.seen] + [("unseen", dict(c)) for c in ev.unseen]
   wanted = lambda split, name: split == "seen" or name == "masked"
-  cells = sum(wanted(s, name) for s, _ in conditions for name in priors)
-  bar = tqdm(total=cells * len(ev.directions), desc="evaluation", unit="run",
+  todo = [(name, split, c) for split, c in conditions for name in priors if wanted(split, name)
+          and _cell_key(name, split, c) not in done]
+  bar = tqdm(total=len(todo) * len(ev.directions), desc="evaluation", unit="run",
              disable=not progress)
   keys = [jax.random.split(jax.random.PRNGKey(cfg.seed + 10_000 + d), ev.episodes_per_direction)
           for d in range(len(ev.directions))]
-  results = []
   for group in evaluation.scene_groups(conditions, RUNTIME_RANDOMIZATION):
     base = envs.make("PegInsertion", **env_overrides(cfg, group[0][1]))
     runs = [(split, condition, {k: np.float32(v) for k, v in envs.make(
         "PegInsertion", **env_overrides(cfg, condition)).randomization_values().items()})
         for split, condition in group]
     for name, prior in priors.items():
-      mine = [run for run in runs if wanted(run[0], name)]
+      mine = [run for run in runs if wanted(run[0], name)
+              and _cell_key(name, run[0], run[1]) not in done]
       if not mine:
         continue
       env = task.env_for_variant(base, cfg.task, task.Variant("residual", "task", "T"), prior)
@@ -123,18 +139,19 @@ def evaluate(cfg, priors: dict, progress: bool = True) -> list[dict]:
           outs.append(evaluation.evaluate(evaluator, params, args, keys[d], ev.batch))
           bar.update(1)
         merged = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
-        results.append({"encoder": name, "split": split,
-                        "condition": residual_evaluation.condition_name(condition),
-                        **evaluation.summarise(merged),
-                        "by_direction": [{"direction_deg": math.degrees(d),
-                                          **evaluation.summarise(o)}
-                                         for d, o in zip(ev.directions, outs)]})
-        r = results[-1]
+        r = {"encoder": name, "split": split,
+             "condition": residual_evaluation.condition_name(condition),
+             **evaluation.summarise(merged),
+             "by_direction": [{"direction_deg": math.degrees(d), **evaluation.summarise(o)}
+                              for d, o in zip(ev.directions, outs)]}
+        done[_cell_key(name, split, condition)] = r
+        files.write_json(path, {"settings": settings, "cells": done}, indent=2)
         tqdm.write(f"[tameso] {name} on {split} {r['condition']}: {r['successes']}/"
                    f"{r['episodes']} = {_rate(r)}")
     jax.clear_caches()   # XLA:CPU maps each executable; one scene's are not reused
   bar.close()
-  return results
+  return [done[_cell_key(name, split, c)] for split, c in conditions for name in priors
+          if wanted(split, name)]
 
 
 def _rate(r: dict) -> str:
@@ -215,7 +232,7 @@ def run(cfg: config_dict.ConfigDict, progress: bool = True) -> dict:
     command = peg_memory.ensure_demos(cfg, False, progress, "tameso")
   priors = build_priors(cfg, workdir, command)
   with stage("tameso", "evaluation"):
-    results = evaluate(cfg, priors, progress)
+    results = evaluate(cfg, priors, workdir, progress)
   memory = next(iter(priors.values())).policy
   recorded = envs.make("PegInsertion").config   # ensure_demos records with its defaults
   r = recorded.randomization
