@@ -6,6 +6,7 @@
 #   bash bench/device_runs.sh residual_variant residual_task|residual_expert|residual_hybrid_A|residual_hybrid_TA
 #   VTTB_MODELS=vttb VTTB_ARGS="--config.steps=5000" [VTTB_SEEN=a,b VTTB_UNSEEN=c]
 #     [VTTB_TRAIN_ONLY=1 VTTB_TRAIN_TIMEOUT=s VTTB_PROFILE=1] bash bench/device_runs.sh vttb
+#   [TAMESO_TIMEOUT=s TAMESO_ARGS="--config.x=y"] bash bench/device_runs.sh tameso
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
 # Before it, install the carried wheels; carry .gl too for the video (NOTES.md, Tooling).
 set -o pipefail
@@ -143,5 +144,15 @@ PY
       run=$work; [ "${models//,/}" != "$models" ] && run=$work/$m
       cp $run/metrics.csv "$OUT/vttb/${m}_metrics.csv"; cp $run/evaluation.json "$OUT/vttb/${m}_evaluation.json"
     done ;;
-  *) echo "usage: $0 first|sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant NAME|vttb"; exit 2 ;;
+  tameso)     # issue 57: TaMeSo-bot's closed-loop Tables 1 and 3 (configs/tameso.py:gpu) on
+              # the residual parts' dataset; each finished cell lands in cells.json, so a call
+              # cut by TAMESO_TIMEOUT (default 560 s) is continued by the next on a warm machine
+    export MJX_TACTILE_JAX_CACHE=$PWD/runs/jax_cache; mkdir -p runs "$OUT/tameso"
+    timeout ${TAMESO_TIMEOUT:-560} python3 -m train.tameso --config=configs/tameso.py:gpu \
+      --config.workdir=runs/gpu_tameso --config.demos.dir=runs/gpu_demos \
+      --config.demos.episodes=256 --config.demos.batch=256 $TAMESO_ARGS 2>&1 \
+      | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "^I[0-9]{4}|Warning|^$|run/s|ep/s" \
+      | tee "$OUT/tameso.log" | tail -40
+    cp runs/gpu_tameso/report.md runs/gpu_tameso/cells.json "$OUT/tameso/" 2>/dev/null ;;
+  *) echo "usage: $0 first|sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant NAME|vttb|tameso"; exit 2 ;;
 esac
