@@ -145,11 +145,11 @@ PY
       cp $run/metrics.csv "$OUT/vttb/${m}_metrics.csv"; cp $run/evaluation.json "$OUT/vttb/${m}_evaluation.json"
     done ;;
   tameso)     # issue 57: TaMeSo-bot's closed-loop Tables 1 and 3 (configs/tameso.py:gpu) on
-              # the residual parts' dataset; each finished cell lands in cells.json, so a call
+              # its own teleoperated dataset; each finished cell lands in cells.json, so a call
               # cut by TAMESO_TIMEOUT (default 560 s) is continued by the next on a warm machine
     export MJX_TACTILE_JAX_CACHE=$PWD/runs/jax_cache; mkdir -p runs "$OUT/tameso"
     timeout ${TAMESO_TIMEOUT:-560} python3 -m train.tameso --config=configs/tameso.py:gpu \
-      --config.workdir=runs/gpu_tameso --config.demos.dir=runs/gpu_demos \
+      --config.workdir=runs/gpu_tameso --config.demos.dir=runs/gpu_demos_teleop \
       --config.demos.episodes=256 --config.demos.batch=256 $TAMESO_ARGS 2>&1 \
       | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "^I[0-9]{4}|Warning|^$|run/s|ep/s" \
       | tee "$OUT/tameso.log" | tail -40

@@ -271,6 +271,10 @@ def test_ensure_demos_refuses_an_interrupted_or_other_dataset(tmp_path, capsys, 
   cfg.demos.episodes = 16
   with pytest.raises(ValueError, match="demos.episodes: dataset 2, config 16"):
     peg_memory.ensure_demos(cfg, audio=False, progress=False)
+  cfg.demos.episodes, cfg.demos.demonstrator = 2, "teleoperation"
+  with pytest.raises(ValueError, match="demos.demonstrator: dataset 'scripted', config "
+                                       "'teleoperation'"):
+    peg_memory.ensure_demos(cfg, audio=False, progress=False)
 
 
 def _run_and_kill(command, out, when, env):

@@ -35,6 +35,9 @@ def test_missing_dataset_message_gives_the_exact_command(tmp_path):
   with pytest.raises(FileNotFoundError, match=r"python -m mjx_tactile\.demos --env PegInsertion "
                      r"--embodiment demonstrator --episodes 16 --batch 16 --out .*none"):
     peg_memory.ensure_demos(cfg, audio=False, progress=False)
+  cfg.demos.demonstrator = "teleoperation"
+  with pytest.raises(FileNotFoundError, match=r"--out .*none --demonstrator teleoperation"):
+    peg_memory.ensure_demos(cfg, audio=False, progress=False)
 
 
 @pytest.mark.slow   # trains the masked trajectory encoder twice

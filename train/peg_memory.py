@@ -29,10 +29,13 @@ def ensure_demos(cfg: config_dict.ConfigDict, audio: bool, progress: bool = True
                  job: str = "residual") -> str:
   """The complete demonstrations in `cfg.demos.dir`, generated when absent; returns the
   command that makes them. An interrupted or changed dataset, or one made with another
-  `demos.episodes` or `demos.embodiment`, is refused before any compute."""
+  `demos.episodes`, `demos.embodiment` or `demos.demonstrator` (default scripted), is
+  refused before any compute."""
   d = cfg.demos
+  demonstrator = d.get("demonstrator", "scripted")
   command = (f"python -m mjx_tactile.demos --env PegInsertion --embodiment {d.embodiment} "
              f"--episodes {d.episodes} --batch {d.batch} --out {d.dir}"
+             + (f" --demonstrator {demonstrator}" if demonstrator != "scripted" else "")
              + (" --set audio=true" if audio else ""))
   if not os.path.isdir(d.dir) or not os.listdir(d.dir):
     if not d.generate:
@@ -40,12 +43,16 @@ def ensure_demos(cfg: config_dict.ConfigDict, audio: bool, progress: bool = True
     from mjx_tactile import demos as demos_cli
     print(f"[{job}] generating {d.episodes} demonstrations: {command}")
     demos_cli.generate("PegInsertion", d.episodes, d.embodiment, d.dir, d.batch, cfg.seed,
-                       {"audio": True} if audio else {}, {}, progress=progress)
+                       {"audio": True} if audio else {}, {}, progress=progress,
+                       demonstrator=demonstrator)
   manifest.check_dataset(d.dir)
   plan = manifest.read_plan(d.dir) or {}
-  differ = [f"demos.{k}: dataset {plan[k]!r}, config {want!r}"
-            for k, want in (("episodes", d.episodes), ("embodiment", d.embodiment))
-            if k in plan and plan[k] != want]
+  # datasets planned before there was a choice of demonstrator are scripted ones
+  recorded = {**{"demonstrator": "scripted"}, **plan}
+  differ = [f"demos.{k}: dataset {recorded[k]!r}, config {want!r}"
+            for k, want in (("episodes", d.episodes), ("embodiment", d.embodiment),
+                            ("demonstrator", demonstrator))
+            if k in recorded and recorded[k] != want]
   if differ:
     raise ValueError(f"{d.dir} was made with other settings ({'; '.join(differ)}); set "
                      f"demos.dir to a new directory, or regenerate it with: {command} --overwrite")
