@@ -44,11 +44,15 @@ def test_expert_succeeds_with_zero_uncertainty(robot_dataset):
 
 def test_generation_is_deterministic_given_a_seed(robot_dataset, tmp_path):
   out, _ = robot_dataset
-  # The same seed in batches of 2 instead of 4 gives the same episodes: the same holes,
-  # phases, lengths and outcomes, and streams equal up to float32 reduction order (XLA
-  # sums in another order for another batch size, and contact amplifies it a little:
-  # measured at most 0.6% of a stream's range).
-  demos.generate("PegInsertion", 4, "robot", str(tmp_path), batch=2, seed=7,
+  # Each episode's draws are a function of (seed, episode index), whatever the batches;
+  # the rest is the same program on the same inputs (the compiled rollout is the
+  # fixture's, from the session's compilation cache), so the files are equal exactly.
+  from mjx_tactile.experts import peg_insertion as peg_expert
+  np.testing.assert_array_equal(
+      np.asarray(peg_expert.episode_keys(7, 0, 4)),
+      np.concatenate([np.asarray(peg_expert.episode_keys(7, 0, 2)),
+                      np.asarray(peg_expert.episode_keys(7, 2, 2))]))
+  demos.generate("PegInsertion", 4, "robot", str(tmp_path), batch=4, seed=7,
                  overrides=SHORT, expert_overrides=EXACT, progress=False)
   for a, b in zip(ep.episode_files(out), ep.episode_files(str(tmp_path))):
     arrays_a, attrs_a = ep.read_episode(a)
@@ -56,11 +60,8 @@ def test_generation_is_deterministic_given_a_seed(robot_dataset, tmp_path):
     assert arrays_a.keys() == arrays_b.keys()
     assert attrs_a["hole_pos"] == attrs_b["hole_pos"]
     assert attrs_a["success"] == attrs_b["success"]
-    np.testing.assert_array_equal(arrays_a["phase"], arrays_b["phase"])
     for key in arrays_a:
-      scale = float(np.abs(arrays_a[key]).max()) + 1e-9
-      np.testing.assert_allclose(arrays_a[key], arrays_b[key], rtol=0, atol=0.01 * scale,
-                                 err_msg=key)
+      np.testing.assert_array_equal(arrays_a[key], arrays_b[key], err_msg=key)
 
 
 def test_validate_cli_reports_every_problem(robot_dataset, tmp_path, capsys):

@@ -89,39 +89,46 @@ def test_an_interrupted_and_resumed_run_equals_an_uninterrupted_one(dataset, tmp
 @pytest.mark.slow
 def test_training_evaluates_in_closed_loop_and_writes_the_report(dataset, tmp_path,
                                                                  monkeypatch):
+  # two models on one part: one evaluator compile each (the costly part on a CPU)
   config = tiny_config(tmp_path, dataset, models="vttb,bc", video_episodes=1,
                        steps=2)
-  config.evaluate.update(trials=2, unseen="chest")
+  config.evaluate.update(trials=2, unseen="")
   path = vttb_job.run_all(config, progress=False)
   report = open(path).read()
-  assert "## Verdicts" in report and "Table I" in report
+  assert "## Verdicts" in report
+  final, trained = {}, {}
   for name in ("vttb", "bc"):
     workdir = os.path.join(config.workdir, name)
     with open(os.path.join(workdir, vttb_job.EVALUATION)) as f:
-      evaluation = json.load(f)
-    for part in ("upper_arm", "chest"):
-      cell = evaluation["parts"][part]
-      assert cell["episodes"] == 2
-      assert sum(cell[o]["count"] for o in ("completed", "partial", "failed")) == 2
-      assert len(evaluation["force_trace"][part]["mean"]) == 12
-      assert 0.0 <= cell["force_mean"] <= cell["force_max"]
+      final[name] = evaluation = json.load(f)
+    with open(os.path.join(workdir, "final_metrics.json")) as f:
+      trained[name] = json.load(f)
+    cell = evaluation["parts"]["upper_arm"]
+    assert cell["episodes"] == 2
+    assert sum(cell[o]["count"] for o in ("completed", "partial", "failed")) == 2
+    assert len(evaluation["force_trace"]["upper_arm"]["mean"]) == 12
+    assert 0.0 <= cell["force_mean"] <= cell["force_max"]
     assert os.path.exists(os.path.join(workdir, "best"))
   assert os.path.getsize(os.path.join(config.workdir, "fig5.png")) > 5_000
   assert os.path.getsize(os.path.join(config.workdir, "fig7.png")) > 5_000
+  # Table I from the same summaries, the upper arm's standing in for an unseen part
+  as_unseen = {n: {"parts": {"chest": e["parts"]["upper_arm"], **e["parts"]},
+                   "force_trace": {"chest": e["force_trace"]["upper_arm"], **e["force_trace"]}}
+               for n, e in final.items()}
+  table = open(vttb_job.vttb_report.write_report(str(tmp_path / "table"), as_unseen,
+                                                 ("upper_arm",), ("chest",), 0.1, trained,
+                                                 "no video")).read()
+  completed = final["vttb"]["parts"]["upper_arm"]["completed"]["count"]
+  row = next(line for line in table.splitlines() if line.startswith("| chest |"))
+  assert "## Table I" in table and row.endswith("| 80/10/10 |")   # the seed's C / P / F
+  assert row.startswith(f"| chest | {100 * completed / 2:.0f} [")
   # the VTTB of lowest validation NLL is the one evaluated, and a rerun only re-reports
-  before = os.path.getmtime(os.path.join(config.workdir, "vttb", vttb_job.EVALUATION))
-  vttb_job.run_all(config, progress=False)
-  assert os.path.getmtime(os.path.join(config.workdir, "vttb", vttb_job.EVALUATION)) == before
-  # an evaluation cut off between parts (the file as written then, without its "settings")
-  # resumes: the parts it holds are reused, and the next one is evaluated (stopped here at
-  # its evaluator, which would compile)
   path = os.path.join(config.workdir, "vttb", vttb_job.EVALUATION)
-  with open(path) as f:
-    whole = json.load(f)
-  with open(path, "w") as f:
-    json.dump({"parts": {"upper_arm": whole["parts"]["upper_arm"]},
-               "force_trace": {"upper_arm": whole["force_trace"]["upper_arm"]},
-               "part_settings": whole["part_settings"]}, f)
+  before = os.path.getmtime(path)
+  vttb_job.run_all(config, progress=False)
+  assert os.path.getmtime(path) == before
+  # one more part: the finished one is reused and only the new one is evaluated (stopped
+  # at its evaluator, which would compile), as an evaluation cut between parts resumes
 
   class Stop(Exception):
     pass
@@ -133,6 +140,7 @@ def test_training_evaluates_in_closed_loop_and_writes_the_report(dataset, tmp_pa
     raise Stop
 
   monkeypatch.setattr(vttb_job.vttb, "make_evaluator", make_evaluator)
+  config.evaluate.unseen = "chest"
   with pytest.raises(Stop):
     vttb_job.run_all(config, progress=False)
   assert evaluated == ["chest"]

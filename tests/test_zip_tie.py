@@ -3,7 +3,6 @@ and pads in one step, blow-up recovery. Two compiled programs: the expert run, e
 
 import chex
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -82,18 +81,8 @@ def test_blind_expert_aligns_only_when_its_guess_is_right(demo):
   assert not demo.subtasks[blind & ~right, 2].any()
 
 
-@pytest.mark.slow
-def test_forced_blowup_resets_cleanly(env):
-  step = jax.jit(env.step)
-  state = jax.jit(env.reset)(jax.random.PRNGKey(1))
-  bad = state.replace(pipeline_state=state.pipeline_state.replace(
-      qvel=state.pipeline_state.qvel.at[3].set(jnp.nan)))
-  out = step(bad, jnp.zeros(14))
-  assert float(out.done) == 1.0 and float(out.metrics["blowup"]) == 1.0
-  chex.assert_tree_all_finite(out.obs)
-  np.testing.assert_allclose(out.pipeline_state.qpos, state.info["init_qpos"], atol=1e-6)
-  after = step(out, jnp.zeros(14))
-  chex.assert_tree_all_finite(after.pipeline_state.qvel)
+# The blow-up recovery is BimanualEnv.step's, shared with VelcroFastening: tests/test_velcro.py
+# checks it once (a jitted step of either scene costs ~2 min to compile on 2 cores).
 
 
 @pytest.mark.slow
