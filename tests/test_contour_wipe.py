@@ -193,11 +193,11 @@ def test_bad_config_is_refused_naming_the_field(overrides, match):
     envs.make("ContourWipe", **overrides)
 
 
-# One limb of each kind and a torso piece: each part is a reset and step compile of 50-120 s
-# on 2 cores, and the full suite has 30 minutes. The upper arm and the chest are stepped in
-# closed loop by tests/test_train_vttb.py; every part is built above.
+# A leg and a torso piece: each part is a reset and step compile of 50-120 s on 2 cores,
+# and the full suite has 30 minutes. The upper arm (the arm's capsule chain, as the lower
+# arm's) is stepped in closed loop by tests/test_train_vttb.py; every part is built above.
 @pytest.mark.slow
-@pytest.mark.parametrize("part", ["lower_arm", "upper_leg", "back"])
+@pytest.mark.parametrize("part", ["upper_leg", "back"])
 def test_parts_reset_and_step_in_every_pose(part):
   env = envs.make("ContourWipe", **{"scene.part": part, "poses": ",".join(cw.POSES),
                                     "episode_length": 8})
