@@ -47,6 +47,13 @@ def in_report_order(results: list[dict], conditions: list[tuple[str, dict]],
   return sorted(results, key=lambda r: (order[(r["split"], r["condition"])], rank[r["variant"]]))
 
 
+def runtime_values(overrides: dict) -> dict:
+  """The RUNTIME_RANDOMIZATION values (float32) of the PegInsertion that `overrides` make:
+  what one compiled evaluator of its scene takes to evaluate that condition."""
+  return {k: np.float32(v) for k, v in
+          envs.make("PegInsertion", **overrides).randomization_values().items()}
+
+
 def strong_types(tree):
   """`tree` without weak types, so that fresh and restored params hit one compilation."""
   return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)) if hasattr(x, "dtype") else x, tree)
@@ -116,9 +123,8 @@ def evaluate_all(cfg, variants: list[str], priors: dict, workdir: str,
   video = None
   for group in evaluation.scene_groups(conditions, RUNTIME_RANDOMIZATION):
     # each condition's own env validates its values (its scene equals the group's)
-    runs = [(split, condition, {k: np.float32(v) for k, v in envs.make(
-        "PegInsertion", **env_overrides(cfg, condition)).randomization_values().items()})
-        for split, condition in group]
+    runs = [(split, condition, runtime_values(env_overrides(cfg, condition)))
+            for split, condition in group]
     for modality in modalities:
       needs_audio = modality in ("A", "T+A")
       base = envs.make("PegInsertion", **env_overrides(cfg, group[0][1], needs_audio))

@@ -87,7 +87,8 @@ def render_video(video: dict, path: str, cfg) -> str:
                      f"{video['variant']} ({video['condition']})")
 
 
-def _fmt_rate(r: dict) -> str:
+def fmt_rate(r: dict) -> str:
+  """A summary's success rate with its 95% Wilson interval, in %."""
   lo, hi = r["ci95"]
   return f"{100 * r['success_rate']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]"
 
@@ -95,7 +96,7 @@ def _fmt_rate(r: dict) -> str:
 def result_line(r: dict) -> str:
   """One evaluated (variant, condition) as a log line."""
   return (f"[residual] {r['variant']} on {r['split']} {r['condition']}: "
-          f"{r['successes']}/{r['episodes']} = {_fmt_rate(r)}, {r['safety_stops']} safety stops, "
+          f"{r['successes']}/{r['episodes']} = {fmt_rate(r)}, {r['safety_stops']} safety stops, "
           f"peak force {r['peak_force_mean']:.1f} / {r['peak_force_max']:.1f} N")
 
 
@@ -181,7 +182,7 @@ def write(report: dict, workdir: str, cfg) -> None:
       "|---|---|---|---|---|---|---|---|",
   ]
   for r in results:
-    lines.append(f"| {r['variant']} | {r['split']} | {r['condition']} | {_fmt_rate(r)} | "
+    lines.append(f"| {r['variant']} | {r['split']} | {r['condition']} | {fmt_rate(r)} | "
                  f"{r['time_to_insert_mean']:.2f} | {r['peak_force_mean']:.1f} / "
                  f"{r['peak_force_max']:.1f} | {r['safety_stops']} | {r['blowups']} |")
   lines += ["", "## Training", "",

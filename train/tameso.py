@@ -31,6 +31,7 @@ from mjx_tactile import envs, evaluation
 from mjx_tactile.envs.peg_insertion import RUNTIME_RANDOMIZATION
 from tasks import residual_insertion as task
 from train import peg_memory, ppo, residual_evaluation, run_directory, user_errors
+from train.residual_report import fmt_rate
 from train.stage_timer import stage
 
 FIXED_KEYS = ("seed", "env", "task", "prior", "demos.embodiment", "encoders", "soft_wrist")
@@ -117,9 +118,8 @@ def evaluate(cfg, priors: dict, workdir: str, progress: bool = True) -> list[dic
           for d in range(len(ev.directions))]
   for group in evaluation.scene_groups(conditions, RUNTIME_RANDOMIZATION):
     base = envs.make("PegInsertion", **env_overrides(cfg, group[0][1]))
-    runs = [(split, condition, {k: np.float32(v) for k, v in envs.make(
-        "PegInsertion", **env_overrides(cfg, condition)).randomization_values().items()})
-        for split, condition in group]
+    runs = [(split, condition, residual_evaluation.runtime_values(env_overrides(cfg, condition)))
+            for split, condition in group]
     for name, prior in priors.items():
       mine = [run for run in runs if wanted(run[0], name)
               and _cell_key(name, run[0], run[1]) not in done]
@@ -147,16 +147,11 @@ def evaluate(cfg, priors: dict, workdir: str, progress: bool = True) -> list[dic
         done[_cell_key(name, split, condition)] = r
         files.write_json(path, {"settings": settings, "cells": done}, indent=2)
         tqdm.write(f"[tameso] {name} on {split} {r['condition']}: {r['successes']}/"
-                   f"{r['episodes']} = {_rate(r)}")
+                   f"{r['episodes']} = {fmt_rate(r)}")
     jax.clear_caches()   # XLA:CPU maps each executable; one scene's are not reused
   bar.close()
   return [done[_cell_key(name, split, c)] for split, c in conditions for name in priors
           if wanted(split, name)]
-
-
-def _rate(r: dict) -> str:
-  lo, hi = r["ci95"]
-  return f"{100 * r['success_rate']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]"
 
 
 def _seed(cell) -> str:
@@ -179,8 +174,8 @@ def ordering(results: list[dict]) -> list[str]:
       verdict = "fails: the unmasked encoder is ahead (95% intervals do not overlap)"
     else:
       verdict = "not separated (95% intervals overlap)"
-    lines.append(f"masked at least unmasked on the seen {condition} ({_rate(masked)} against "
-                 f"{_rate(unmasked)}): **{verdict}**")
+    lines.append(f"masked at least unmasked on the seen {condition} ({fmt_rate(masked)} against "
+                 f"{fmt_rate(unmasked)}): **{verdict}**")
   return lines
 
 
@@ -200,13 +195,13 @@ def report_markdown(report: dict) -> str:
   for r in results:
     if r["split"] == "seen":
       seed = _seed(SEED_TABLE_1.get((r["encoder"], r["condition"])))
-      lines.append(f"| {r['encoder']} | {r['condition']} | {_rate(r)} ({r['successes']}/"
+      lines.append(f"| {r['encoder']} | {r['condition']} | {fmt_rate(r)} ({r['successes']}/"
                    f"{r['episodes']}) | {seed} |")
   lines += ["", "## Table 3: unseen conditions (masked encoder)", "",
             "| condition | success [95% CI] | seed 001 (real robot) |", "|---|---|---|"]
   for r in results:
     if r["split"] == "unseen":
-      lines.append(f"| {r['condition']} | {_rate(r)} ({r['successes']}/{r['episodes']}) | "
+      lines.append(f"| {r['condition']} | {fmt_rate(r)} ({r['successes']}/{r['episodes']}) | "
                    f"{_seed(SEED_TABLE_3.get(r['condition']))} |")
   lines += ["", "## By initial direction", "",
             "| encoder | split | condition | " + " | ".join(
