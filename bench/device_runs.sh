@@ -96,7 +96,7 @@ case "$1" in
               # own process (one compile each, side by side), merge them into the run's
               # evaluation.json and let train.vttb, rerun, reuse them and write the report
     export MJX_TACTILE_JAX_CACHE=$PWD/runs/jax_cache XLA_PYTHON_CLIENT_MEM_FRACTION=0.12
-    data=runs/gpu_wipe; work=runs/gpu_vttb; models=${VTTB_MODELS:-vttb}; mkdir -p runs
+    data=runs/gpu_wipe; work=${VTTB_WORK:-runs/gpu_vttb}; models=${VTTB_MODELS:-vttb}; mkdir -p runs
     seen=${VTTB_SEEN:-upper_arm,lower_arm,upper_leg,lower_leg}; unseen=${VTTB_UNSEEN:-chest,waist,back}
     for p in ${seen//,/ }; do
       [ -f $data/$p/summary.json ] || python3 -m mjx_tactile.demos --env ContourWipe --episodes 36 \

@@ -178,3 +178,16 @@ def test_preprocessing_is_loaded_back_equal_and_other_data_is_refused(tmp_path):
     supervised.save_preprocessing(run, {**arrays, "taxels.std": np.ones(3, np.float32)})
   with pytest.raises(FileNotFoundError, match="no preprocessing.npz"):
     supervised.load_preprocessing(str(tmp_path / "elsewhere"))
+
+
+def test_logged_seconds_add_up_every_training_process(tmp_path):
+  """Two processes, the second resumed from step 2 after a cut at step 3: 30 + 25 s."""
+  from train.run_directory import RunDirectory
+  config = config_dict.ConfigDict({"lr": 0.1})
+  run = RunDirectory(str(tmp_path), config, ("lr",), 2, ("loss", "seconds"))
+  for step, seconds in ((1, 10.0), (2, 20.0), (3, 30.0), (3, 15.0), (4, 25.0)):
+    run.log(step, tensorboard=False, loss=0.0, seconds=seconds)
+  run.log(4, tensorboard=False, loss=1.0)   # a row without seconds
+  assert run.logged_seconds() == 55.0
+  assert run.logged_seconds("missing") == 0.0
+  run.close()

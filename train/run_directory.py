@@ -134,6 +134,19 @@ class RunDirectory:
         value = float(row[at])
     return value
 
+  def logged_seconds(self, column: str = "seconds") -> float:
+    """Wall seconds of every process that trained this run, each to its last logged row:
+    `column` counts from its process's start, so a drop starts the next process's part."""
+    self._csv_file.flush()
+    with open(self._csv_file.name, newline="") as f:
+      rows = list(csv.reader(f))
+    if column not in rows[0]:
+      return 0.0
+    at = rows[0].index(column)
+    values = [float(r[at]) for r in rows[1:] if r and r[at] != ""]
+    ends = [a for a, b in zip(values, values[1:]) if b < a]
+    return sum(ends) + (values[-1] if values else 0.0)
+
   def write_json(self, name: str, content: dict) -> None:
     files.write_json(os.path.join(self.workdir, name), content, indent=2)
 

@@ -187,7 +187,8 @@ def write_report(workdir: str, final: dict[str, dict], seen: tuple[str, ...],
   lines += ["", video, ""]
   if trained:
     lines.append("Training: " + ", ".join(
-        f"{LABELS.get(n, n)} {r['step']} steps in {r['seconds']:.0f} s (best validation NLL "
+        f"{LABELS.get(n, n)} {r['step']} steps in {r.get('train_seconds', r['seconds']):.0f} s of "
+        f"training processes (best validation NLL "
         f"{r['best_val_loss']:.3f} at step {r['best_step']})" for n, r in trained.items())
         + f" on {next(iter(trained.values()))['device']}.")
   files.write_text(path, "\n".join(lines) + "\n")
