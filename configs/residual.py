@@ -22,8 +22,11 @@ from mjx_tactile.envs import residual_insertion
 # (Table 3), each a condition of its own.
 SEEN_15, SEEN_20 = {"scene.peg_size": 0.015}, {"scene.peg_size": 0.020}
 UNSEEN_25, UNSEEN_10 = {"scene.peg_size": 0.025}, {"scene.peg_size": 0.010}
-UNSEEN_TILT = {"scene.peg_size": 0.015, "randomization.hole_tilt_max": math.radians(3.0)}
+# The tilt and misalignment are exactly the seed's (min = max; axis and sign random).
+UNSEEN_TILT = {"scene.peg_size": 0.015, "randomization.hole_tilt_min": math.radians(3.0),
+               "randomization.hole_tilt_max": math.radians(3.0)}
 UNSEEN_MISALIGN = {"scene.peg_size": 0.015,
+                   "randomization.grasp_misalignment_min": math.radians(10.0),
                    "randomization.grasp_misalignment_max": math.radians(10.0)}
 # the CPU default's unseen condition: seed 001's tilt on the training peg
 UNSEEN_TILT_20 = {**UNSEEN_TILT, **SEEN_20}
@@ -60,8 +63,16 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
       ),
       # the robot: 10 Hz delta-pose control (MimicTouch runs 5 Hz), 5 ms physics (20
       # substeps), at most 4 mm per step, 8 s episodes
-      env=config_dict.create(ctrl_dt=0.1, episode_length=80, timestep=0.005, action_scale=0.004,
-                             audio=False),
+      env=config_dict.create(
+          ctrl_dt=0.1, episode_length=80, timestep=0.005, action_scale=0.004, audio=False,
+          # PegInsertion randomization of the training env only (PPO; the demonstrations
+          # keep the env's defaults). The job refuses an unseen condition that lies inside
+          # it. The GPU preset trains on half the seed's unseen tilt and misalignment.
+          train_randomization=config_dict.create(
+              hole_tilt_min=0.0, hole_tilt_max=math.radians(1.5) if gpu else 0.0,
+              grasp_misalignment_min=0.0,
+              grasp_misalignment_max=math.radians(5.0) if gpu else 0.0),
+      ),
       task=residual_insertion.default_config(),
       prior=config_dict.create(
           mode="vinn", k=5,             # or mode="random_of_k", k=3 (TaMeSo-bot)

@@ -145,7 +145,8 @@ def test_randomization_stays_in_its_ranges():
   seen = mjx_tactile.make("PegInsertion")
   runtime = {k: np.float32(v) for k, v in unseen.randomization_values().items()}
   assert runtime["hole_tilt_max"] > 0 and seen.randomization_values()["hole_tilt_max"] == 0
-  again = jax.jit(jax.vmap(seen.reset, in_axes=(0, None)))(keys, runtime)
+  reset_at = jax.jit(jax.vmap(seen.reset, in_axes=(0, None)))
+  again = reset_at(keys, runtime)
   for key in ("hole_pos", "hole_quat", "grasp_yaw"):
     np.testing.assert_allclose(again.info[key], info[key], atol=1e-7, err_msg=key)
   np.testing.assert_allclose(again.pipeline_state.qpos, drawn.pipeline_state.qpos, atol=1e-6)
@@ -153,9 +154,26 @@ def test_randomization_stays_in_its_ranges():
     seen.randomization_values({"peg_size": 0.01})
   # a fixed offset direction (train.tameso's four starts) keeps each episode's magnitude
   fixed = {**runtime, "hole_offset_direction": np.float32(np.pi / 2)}
-  turned = jax.jit(jax.vmap(seen.reset, in_axes=(0, None)))(keys, fixed).info["hole_pos"]
+  turned = reset_at(keys, fixed).info["hole_pos"]
   np.testing.assert_allclose(turned[:, 0], 0.0, atol=1e-7)
   np.testing.assert_allclose(turned[:, 1], r, rtol=1e-5)
+  # min = max: exactly seed 001's 3 deg tilt (random axis) and 10 deg misalignment (either
+  # sign); min = 0 keeps the symmetric draw, both signs
+  assert (np.asarray(info["grasp_yaw"]) > 0).any() and (np.asarray(info["grasp_yaw"]) < 0).any()
+  exact = {**runtime, "hole_tilt_min": runtime["hole_tilt_max"],
+           "grasp_misalignment_min": runtime["grasp_misalignment_max"]}
+  fixed_info = reset_at(keys, exact).info
+  tilt = 2 * np.arccos(np.clip(np.asarray(fixed_info["hole_quat"][:, 0], np.float64), -1, 1))
+  np.testing.assert_allclose(tilt, np.deg2rad(3.0), atol=2e-4)
+  yaw = np.asarray(fixed_info["grasp_yaw"])
+  np.testing.assert_allclose(np.abs(yaw), np.deg2rad(10.0), rtol=1e-6)
+  assert (yaw > 0).sum() > 16 and (yaw < 0).sum() > 16
+  axis = np.asarray(fixed_info["hole_quat"][:, 1:3])
+  assert np.histogram(np.arctan2(axis[:, 1], axis[:, 0]), bins=4,
+                      range=(-np.pi, np.pi))[0].min() > 0
+  with pytest.raises(ValueError, match="hole_tilt_min/max"):
+    mjx_tactile.make("PegInsertion", **{"randomization.hole_tilt_min": 0.02,
+                                        "randomization.hole_tilt_max": 0.01})
 
 
 def test_scene_tactile_matches_c_mujoco_with_the_peg_on_the_rim(env):

@@ -2,6 +2,7 @@
 report's order."""
 
 import numpy as np
+import pytest
 
 from configs import residual as residual_config
 from train import residual_evaluation
@@ -57,3 +58,39 @@ def test_results_are_reported_by_condition_then_in_the_variant_list_order():
   ordered = residual_evaluation.in_report_order(rows, conditions, variants)
   assert [(r["variant"], r["condition"]) for r in ordered] == [
       (v, names[i]) for i in range(3) for v in variants]
+
+
+def test_conditions_and_the_training_distribution_are_named_by_their_ranges():
+  deg = np.deg2rad
+  cpu, gpu = residual_config.get_config(), residual_config.get_config("gpu")
+  names = [residual_evaluation.condition_name(dict(c)) for c in gpu.evaluation.unseen]
+  assert names == ["peg 25 mm", "peg 10 mm", "peg 15 mm, tilt 3 deg",
+                   "peg 15 mm, misalign 10 deg"]
+  assert residual_evaluation.condition_name(
+      {"randomization.grasp_misalignment_max": deg(10.0)}) == "peg 20 mm, misalign up to 10 deg"
+  assert residual_evaluation.condition_name(
+      {"randomization.hole_tilt_min": deg(1.0), "randomization.hole_tilt_max": deg(3.0)}
+  ) == "peg 20 mm, tilt 1-3 deg"
+  assert residual_evaluation.training_distribution(
+      residual_evaluation.training_env_overrides(gpu)) == (
+      "peg 20 mm, hole offset 3-10 mm in any direction, hole tilt 0-1.5 deg about any "
+      "horizontal axis, grasp misalignment 0-5 deg of either sign, soft wrist off")
+  assert "hole tilt 0 deg" in residual_evaluation.training_distribution(
+      residual_evaluation.training_env_overrides(cpu))
+  # training overrides reach the training env only, never an evaluation condition's
+  assert "randomization.hole_tilt_max" not in residual_evaluation.env_overrides(gpu, {})
+
+
+def test_an_unseen_condition_inside_the_training_distribution_is_refused():
+  cpu, gpu = residual_config.get_config(), residual_config.get_config("gpu")
+  residual_evaluation.check_unseen_outside_training(cpu)
+  residual_evaluation.check_unseen_outside_training(gpu)
+  cpu.env.train_randomization.hole_tilt_max = np.deg2rad(3.0)   # contains the exact 3 deg
+  with pytest.raises(ValueError, match=r"'peg 20 mm, tilt 3 deg' lies inside the training"):
+    residual_evaluation.check_unseen_outside_training(cpu)
+  cpu.env.train_randomization.hole_tilt_max = np.deg2rad(2.9)
+  residual_evaluation.check_unseen_outside_training(cpu)
+  gpu.evaluation.unseen = ({"scene.peg_size": 0.02,
+                            "randomization.grasp_misalignment_max": np.deg2rad(4.0)},)
+  with pytest.raises(ValueError, match="misalign up to 4 deg"):
+    residual_evaluation.check_unseen_outside_training(gpu)

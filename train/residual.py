@@ -50,11 +50,13 @@ def run(cfg: config_dict.ConfigDict, resume: bool = False, progress: bool = True
   variants = {name: task.Variant.parse(name) for name in cfg.variants}
   workdir = os.path.abspath(cfg.workdir)
   ppo.check(cfg.ppo)   # before the workdir is claimed, so that a corrected rerun is not refused
+  residual_evaluation.check_unseen_outside_training(cfg)
   run_directory.claim(workdir, cfg, FIXED_KEYS, "workdir")
   needs_audio = any(v.needs_audio for v in variants.values())
   with stage("residual", "demonstrations"):
     command = peg_memory.ensure_demos(cfg, needs_audio, progress)
-  base = envs.make("PegInsertion", **residual_evaluation.env_overrides(cfg, None, needs_audio))
+  training = residual_evaluation.training_env_overrides(cfg, needs_audio)
+  base = envs.make("PegInsertion", **training)
   priors = {}
   for modality in sorted({v.modality for v in variants.values()}):
     with stage("residual", "retrieval prior"):
@@ -74,6 +76,9 @@ def run(cfg: config_dict.ConfigDict, resume: bool = False, progress: bool = True
   with stage("residual", "evaluation"):
     evaluation = residual_evaluation.evaluate_all(cfg, list(variants), priors, workdir, progress)
   report = {"config": cfg.to_dict(), "training": summaries, **evaluation,
+            "training_distribution": residual_evaluation.training_distribution(training),
+            # mjx_tactile.demos records with PegInsertion's defaults
+            "memory_distribution": residual_evaluation.training_distribution({}),
             "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}",
             "wall_seconds": time.perf_counter() - t_start}
   with stage("residual", "report"):

@@ -14,6 +14,7 @@ from ml_collections import config_dict
 from tqdm import tqdm
 
 from mjx_tactile import envs, evaluation
+from mjx_tactile.envs import peg_insertion
 from mjx_tactile.envs.peg_insertion import RUNTIME_RANDOMIZATION
 from tasks import residual_insertion as task
 from train import ppo, residual_report
@@ -28,13 +29,76 @@ def env_overrides(cfg: config_dict.ConfigDict, condition: dict | None = None,
   return {**out, **(condition or {})}
 
 
+def _magnitude(condition: dict, field: str, unit: float, suffix: str) -> str | None:
+  """'3 deg' (min = max), 'up to 3 deg' (min 0) or '1-3 deg' for randomization `field`'s
+  range in `condition` (a PegInsertion override dict); None where it is 0."""
+  lo = condition.get(f"randomization.{field}_min", 0.0) / unit
+  hi = condition.get(f"randomization.{field}_max", 0.0) / unit
+  if not hi:
+    return None
+  if lo == hi or math.isclose(lo, hi):
+    return f"{hi:g} {suffix}"
+  return f"up to {hi:g} {suffix}" if not lo else f"{lo:g}-{hi:g} {suffix}"
+
+
+def training_env_overrides(cfg: config_dict.ConfigDict, audio: bool = False) -> dict:
+  """The PegInsertion overrides of the training env: the job's env config with
+  `env.train_randomization`."""
+  train = {f"randomization.{k}": v for k, v in cfg.env.train_randomization.items()}
+  return {**env_overrides(cfg, None, audio), **train}
+
+
+def _ranges(overrides: dict) -> dict:
+  """{variable: (low, high)} of the peg size, hole tilt and grasp misalignment that
+  PegInsertion `overrides` make (unset ones at the env's defaults)."""
+  scene, r = peg_insertion.default_config().scene, peg_insertion.default_config().randomization
+  size = overrides.get("scene.peg_size", scene.peg_size)
+  get = lambda k: overrides.get(f"randomization.{k}", r[k])
+  return {"peg size": (size, size),
+          "hole tilt": (get("hole_tilt_min"), get("hole_tilt_max")),
+          "grasp misalignment": (get("grasp_misalignment_min"), get("grasp_misalignment_max"))}
+
+
+def check_unseen_outside_training(cfg: config_dict.ConfigDict) -> None:
+  """Refuse (ValueError, naming it) an unseen condition every variable of which lies
+  inside the training distribution (issue 57: training must not contain the test values)."""
+  train = _ranges(training_env_overrides(cfg))
+  for condition in cfg.evaluation.unseen:
+    test = _ranges(dict(condition))
+    inside = all(train[v][0] - 1e-9 <= lo and hi <= train[v][1] + 1e-9
+                 for v, (lo, hi) in test.items())
+    if inside:
+      raise ValueError(
+          f"evaluation.unseen condition '{condition_name(dict(condition))}' lies inside the "
+          f"training distribution ({training_distribution(training_env_overrides(cfg))}); "
+          "narrow env.train_randomization or move the condition")
+
+
+def training_distribution(overrides: dict) -> str:
+  """What PegInsertion `overrides` randomise, in words, every variable stated."""
+  base = peg_insertion.default_config()
+  r = {k: overrides.get(f"randomization.{k}", base.randomization[k])
+       for k in base.randomization.keys()}
+  size = overrides.get("scene.peg_size", base.scene.peg_size)
+  wrist = overrides.get("scene.soft_wrist", base.scene.soft_wrist)
+
+  def angle(field):
+    lo, hi = math.degrees(r[f"{field}_min"]), math.degrees(r[f"{field}_max"])
+    return f"{hi:g} deg" if math.isclose(lo, hi) else f"{lo:g}-{hi:g} deg"
+
+  return (f"peg {size * 1e3:g} mm, hole offset {r['hole_offset_min'] * 1e3:g}-"
+          f"{r['hole_offset_max'] * 1e3:g} mm in any direction, hole tilt "
+          f"{angle('hole_tilt')} about any horizontal axis, grasp misalignment "
+          f"{angle('grasp_misalignment')} of either sign, soft wrist "
+          f"{'on' if wrist else 'off'}")
+
+
 def condition_name(condition: dict) -> str:
   parts = [f"peg {condition.get('scene.peg_size', 0.02) * 1000:g} mm"]
-  if condition.get("randomization.hole_tilt_max"):
-    parts.append(f"tilt {math.degrees(condition['randomization.hole_tilt_max']):g} deg")
-  if condition.get("randomization.grasp_misalignment_max"):
-    misalign = math.degrees(condition["randomization.grasp_misalignment_max"])
-    parts.append(f"misalign {misalign:g} deg")
+  for label, field in (("tilt", "hole_tilt"), ("misalign", "grasp_misalignment")):
+    text = _magnitude(condition, field, math.radians(1.0), "deg")
+    if text:
+      parts.append(f"{label} {text}")
   return ", ".join(parts)
 
 

@@ -191,6 +191,8 @@ def write(report: dict, workdir: str, cfg) -> None:
   for t in report["training"]:
     lines.append(f"| {t['variant']} | {t['env_steps']} | {t['seconds']:.0f} | "
                  f"{t.get('env_steps_per_second_after_compile', float('nan')):.0f} |")
+  lines += ["", f"Training distribution (PPO): {report['training_distribution']}. "
+            f"Demonstrations (the prior's memory): {report['memory_distribution']}."]
   lines += ["", "## What the numbers say", ""] + [f"- {s}" for s in ordering_sentences(results)]
   lines += ["", "## Targets (issue 5; stated for one H100)", ""] + targets(results)
   lines += ["", f"TaMeSo-bot on the real robot (seed 001): {100 * SEED_001_REAL['seen']:.1f}% seen "

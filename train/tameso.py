@@ -229,13 +229,7 @@ def run(cfg: config_dict.ConfigDict, progress: bool = True) -> dict:
   with stage("tameso", "evaluation"):
     results = evaluate(cfg, priors, workdir, progress)
   memory = next(iter(priors.values())).policy
-  recorded = envs.make("PegInsertion").config   # ensure_demos records with its defaults
-  r = recorded.randomization
-  training = (f"peg {recorded.scene.peg_size * 1e3:g} mm, hole offset "
-              f"{r.hole_offset_min * 1e3:g}-{r.hole_offset_max * 1e3:g} mm in any direction, "
-              f"hole tilt up to {math.degrees(r.hole_tilt_max):g} deg, grasp misalignment up "
-              f"to {math.degrees(r.grasp_misalignment_max):g} deg, soft wrist "
-              f"{'on' if recorded.scene.soft_wrist else 'off'}")
+  training = residual_evaluation.training_distribution({})   # ensure_demos: the defaults
   report = {"config": cfg.to_dict(), "results": results, "training": training,
             "memory": f"{memory.size} steps of {cfg.demos.dir} ({cfg.demos.embodiment})",
             "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}",

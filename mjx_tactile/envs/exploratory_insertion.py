@@ -39,7 +39,9 @@ def default_config() -> config_dict.ConfigDict:
       randomization=config_dict.create(
           hole_offset_min=0.003,    # m (seed 002 IV.B: 3-10 mm)
           hole_offset_max=0.010,
+          hole_tilt_min=0.0,
           hole_tilt_max=0.0,
+          grasp_misalignment_min=0.0,
           grasp_misalignment_max=0.0,
       ),
       offset_directions=36,         # directions of the offset, evenly spaced
@@ -65,9 +67,9 @@ def _validate(cfg: config_dict.ConfigDict) -> None:
                      f"{sorted(known)}")
   peg_insertion.check_rate_and_offsets(cfg, (20, 500))
   r = cfg.randomization
-  if r.hole_tilt_max != 0 or r.grasp_misalignment_max != 0:
-    raise ValueError("randomization.hole_tilt_max and grasp_misalignment_max must be 0 here: "
-                     "seed 002 has position errors only")
+  for k in ("hole_tilt_min", "hole_tilt_max", "grasp_misalignment_min", "grasp_misalignment_max"):
+    if r[k] != 0:
+      raise ValueError(f"randomization.{k} must be 0 here: seed 002 has position errors only")
   if not 1 <= cfg.offset_directions <= 360:
     raise ValueError(f"offset_directions must be in [1, 360], got {cfg.offset_directions}")
   positive = {"action_range.position": cfg.action_range.position,

@@ -22,8 +22,8 @@ from mjx_tactile.envs import mjx_env
 from mjx_tactile.scenes import peg_insertion as scene
 
 # randomization fields that reset() also takes as runtime values (the rest shape the scene)
-RUNTIME_RANDOMIZATION = ("hole_offset_min", "hole_offset_max", "hole_tilt_max",
-                         "grasp_misalignment_max")
+RUNTIME_RANDOMIZATION = ("hole_offset_min", "hole_offset_max", "hole_tilt_min", "hole_tilt_max",
+                         "grasp_misalignment_min", "grasp_misalignment_max")
 
 
 def default_config() -> config_dict.ConfigDict:
@@ -37,9 +37,11 @@ def default_config() -> config_dict.ConfigDict:
           hole_offset_min=0.003,    # m, hole position offset magnitude, any direction
           hole_offset_max=0.010,
           # Seen conditions by default (seed 001, Table 1); the unseen ones of Table 3 are
-          # hole_tilt_max = 3 deg and grasp_misalignment_max = 10 deg.
-          hole_tilt_max=0.0,        # rad, about a random horizontal axis
-          grasp_misalignment_max=0.0,  # rad, peg rotation in the pad plane
+          # a 3 deg hole tilt and a 10 deg grasp misalignment (min = max for exactly those).
+          hole_tilt_min=0.0,        # rad, magnitude in [min, max] about a random
+          hole_tilt_max=0.0,        # horizontal axis
+          grasp_misalignment_min=0.0,  # rad, peg rotation in the pad plane: magnitude in
+          grasp_misalignment_max=0.0,  # [min, max], either sign
       ),
       tactile=config_dict.create(
           normal_stiffness=2.0e4,   # N/m per taxel (TacSL penalty k_n)
@@ -81,12 +83,12 @@ def check_rate_and_offsets(cfg: config_dict.ConfigDict, rates_hz: tuple[int, int
 def _validate(cfg: config_dict.ConfigDict) -> None:
   check_rate_and_offsets(cfg, (5, 60))
   r = cfg.randomization
-  if not 0 <= r.hole_tilt_max <= np.deg2rad(10):
-    raise ValueError("randomization.hole_tilt_max must be in [0, 10 deg], got "
-                     f"{r.hole_tilt_max} rad")
-  if not 0 <= r.grasp_misalignment_max <= np.deg2rad(20):
-    raise ValueError("randomization.grasp_misalignment_max must be in [0, 20 deg], got "
-                     f"{r.grasp_misalignment_max} rad")
+  if not 0 <= r.hole_tilt_min <= r.hole_tilt_max <= np.deg2rad(10):
+    raise ValueError("randomization.hole_tilt_min/max must satisfy 0 <= min <= max <= 10 deg, "
+                     f"got {r.hole_tilt_min}, {r.hole_tilt_max} rad")
+  if not 0 <= r.grasp_misalignment_min <= r.grasp_misalignment_max <= np.deg2rad(20):
+    raise ValueError("randomization.grasp_misalignment_min/max must satisfy 0 <= min <= max "
+                     f"<= 20 deg, got {r.grasp_misalignment_min}, {r.grasp_misalignment_max} rad")
   # ranges where the physics needs them: a negative stiffness pulls taxels into contact,
   # zero solver iterations leave constraints unsolved
   positive = {"tactile.normal_stiffness": cfg.tactile.normal_stiffness,
@@ -199,10 +201,12 @@ class PegInsertion(mjx_env.MjxEnv):
     hole_pos = jnp.stack([magnitude * jnp.cos(angle), magnitude * jnp.sin(angle), 0.0])
     tilt_dir = jax.random.uniform(k_tilt_axis, (), minval=0.0, maxval=2 * jnp.pi)
     tilt_axis = jnp.stack([jnp.cos(tilt_dir), jnp.sin(tilt_dir), 0.0])
-    tilt = jax.random.uniform(k_tilt, (), minval=0.0, maxval=r["hole_tilt_max"])
+    tilt = jax.random.uniform(k_tilt, (), minval=r["hole_tilt_min"], maxval=r["hole_tilt_max"])
     hole_quat = _quat_axis_angle(tilt_axis, tilt)
-    grasp_yaw = jax.random.uniform(k_grasp, (), minval=-r["grasp_misalignment_max"],
-                                   maxval=r["grasp_misalignment_max"])
+    # one draw in [-1, 1) for the sign and the magnitude: min = 0 is uniform in +-max
+    u = jax.random.uniform(k_grasp, (), minval=-1.0, maxval=1.0)
+    lo, hi = r["grasp_misalignment_min"], r["grasp_misalignment_max"]
+    grasp_yaw = jnp.sign(u) * (lo + (hi - lo) * jnp.abs(u))
     offset = self._config.grasp_offset
     grasp = jnp.stack([jnp.asarray(offset.x), jnp.asarray(offset.z), grasp_yaw])
     ctrl = jnp.asarray(self._home_ctrl).at[self._grasp_ctrl].set(grasp)
