@@ -54,15 +54,17 @@ case "$1" in
     #                   their own workdir, a dataset with audio and their own modality's prior
     #                   (prior_A, prior_TA): one evaluator per scene, so that they fit a call
     # RESIDUAL_TIMEOUT (default 560 s) bounds train.residual; each evaluated row is logged as
-    # it comes, so a run cut short still returns the rows it finished.
+    # it comes, so a run cut short still returns the rows it finished. RESIDUAL_STEPS
+    # (default 1M) is PPO's env steps; RESIDUAL_ARGS="--resume" continues a cut PPO run of
+    # a warm machine's workdir.
     # All share one workdir and dataset under runs/ (ignored, so a warm machine keeps them):
     # a variant trained by an earlier call is skipped and only evaluated on the new conditions.
     export MJX_TACTILE_JAX_CACHE=$PWD/runs/jax_cache
     work=runs/gpu_residual; demos=runs/gpu_demos
     variants="('prior','residual_hybrid')"
     seen="({'scene.peg_size': 0.02},)"; unseen="({'scene.peg_size': 0.025},)"
-    # configs/residual.py UNSEEN_TILT and UNSEEN_MISALIGN: a 15 mm peg, 3 deg hole tilt or 10 deg grasp misalignment
-    tilt_misalign="{'scene.peg_size': 0.015, 'randomization.hole_tilt_max': 0.05235987755982989}, {'scene.peg_size': 0.015, 'randomization.grasp_misalignment_max': 0.17453292519943295}"
+    # configs/residual.py UNSEEN_TILT and UNSEEN_MISALIGN: a 15 mm peg, exactly 3 deg hole tilt or 10 deg grasp misalignment
+    tilt_misalign="{'scene.peg_size': 0.015, 'randomization.hole_tilt_min': 0.05235987755982989, 'randomization.hole_tilt_max': 0.05235987755982989}, {'scene.peg_size': 0.015, 'randomization.grasp_misalignment_min': 0.17453292519943295, 'randomization.grasp_misalignment_max': 0.17453292519943295}"
     case "$1" in
       ppo) variants="('ppo',)" ;;
       residual_variant)
@@ -79,8 +81,8 @@ case "$1" in
     timeout ${RESIDUAL_TIMEOUT:-560} python3 -m train.residual --config=configs/residual.py:gpu \
       --config.workdir=$work --config.demos.dir=$demos \
       --config.demos.episodes=256 --config.demos.batch=256 \
-      --config.variants="$variants" --config.ppo.num_timesteps=1000000 \
-      --config.evaluation.seen="$seen" --config.evaluation.unseen="$unseen" 2>&1 \
+      --config.variants="$variants" --config.ppo.num_timesteps=${RESIDUAL_STEPS:-1000000} \
+      --config.evaluation.seen="$seen" --config.evaluation.unseen="$unseen" $RESIDUAL_ARGS 2>&1 \
       | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "^I[0-9]{4}|Warning|^$|step/s, success" \
       | tee "$OUT/$1$2.log" | tail -60
     # $OUT returns at most 8 files: gpu.txt, the log, the report, results, 2 plots, the video
