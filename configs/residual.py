@@ -76,6 +76,9 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
       task=residual_insertion.default_config(),
       prior=config_dict.create(
           mode="vinn", k=5,             # or mode="random_of_k", k=3 (TaMeSo-bot)
+          # "target": the retrieved deltas move the hand's actuator target; "measured":
+          # they move it from the measured hand position (tasks.residual_insertion)
+          anchor="target",
           # "none": raw tared taxels and F/T; "masked_trajectory": TaMeSo-bot's encoder over
           # the last window steps, trained (or resumed) in encoder.workdir (default
           # <workdir>/encoder) on the robot-rate demonstrations, or loaded from there

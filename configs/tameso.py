@@ -50,6 +50,7 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
       ),
   )
   cfg.prior.update(mode="random_of_k", k=3, encoder="masked_trajectory")
+  del cfg.env["train_randomization"]   # no training env here: retrieval only
   # seed 001 recorded teleoperated demonstrations: the simulated teleoperator, never
   # repeating itself, into a dataset of its own
   cfg.demos.update(demonstrator="teleoperation", dir="data/peg_teleoperation")

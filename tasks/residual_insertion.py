@@ -9,18 +9,35 @@ import dataclasses
 import functools
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from ml_collections import config_dict
 
 from mjx_tactile.envs import residual_insertion as task_env
 from models import encoder_prior, optimal_transport, retrieval_prior
 
+ANCHORS = ("target", "measured")
+
+
+def measured_anchor(base):
+  """`state -> [6]` action that first moves PegInsertion `base`'s hand position target
+  onto the measured hand position, so that a prior's delta is taken from where the hand
+  is, as the demonstrations' measured deltas were. Without it a hand blocked by the
+  surface keeps the deltas that did not happen, and the target ratchets into the surface."""
+  scale = base.config.action_scale.position
+
+  def correction(state):
+    error = base.hand_tracking_error(state)
+    return jnp.concatenate([error[:3] / scale, jnp.zeros(3)])
+  return correction
+
 
 def prior_fn(prior: retrieval_prior.RetrievalPrior,
-             encoder: encoder_prior.WindowEncoder | None = None):
+             encoder: encoder_prior.WindowEncoder | None = None, anchor_fn=None):
   """`state -> (action [6], nearest distance [])` of `prior` queried on a TaskContext
   state: hand pose relative to the believed hole, tared taxels and F/T, audio, and (when
-  the memory has an "encoder" input) the encoder's embedding of the history window."""
+  the memory has an "encoder" input) the encoder's embedding of the history window.
+  `anchor_fn(state) -> [6]`, when given, is added to the action (`measured_anchor`)."""
   def act(state):
     obs, info = state.obs, state.info
     query = retrieval_prior.query_inputs(
@@ -29,7 +46,10 @@ def prior_fn(prior: retrieval_prior.RetrievalPrior,
     if encoder is not None:
       window = task_env.encoder_window(info["history"], info, encoder.window, encoder.pad)
       query["encoder"] = encoder.encode(window)[0]
-    return prior.act(query, jax.random.fold_in(info["rng"], info["step_count"]))
+    action, distance = prior.act(query, jax.random.fold_in(info["rng"], info["step_count"]))
+    if anchor_fn is not None:
+      action = action + anchor_fn(state)
+    return action, distance
   return act
 
 
@@ -40,18 +60,23 @@ def alignment_reward(cfg: config_dict.ConfigDict) -> task_env.AlignmentReward:
 
 
 def build(base, cfg: config_dict.ConfigDict, prior=None, demos=None, alpha: float | None = None,
-          prior_gain: float = 1.0, encoder=None) -> task_env.ResidualInsertion:
+          prior_gain: float = 1.0, encoder=None,
+          anchor: str = "target") -> task_env.ResidualInsertion:
   """The full task over `base` (a PegInsertion). `prior` is a
   `models.retrieval_prior.RetrievalPrior`; with None (or prior_gain 0) there is no prior
   and the policy acts alone (alpha defaults to 1 then). `encoder`, a
   `models.encoder_prior.WindowEncoder`, embeds the history window for a prior whose
-  memory has an "encoder" input. `demos` (robot-rate) are the expert reward's reference."""
+  memory has an "encoder" input. `demos` (robot-rate) are the expert reward's reference.
+  `anchor` "measured" takes the prior's deltas from the measured hand position
+  (`measured_anchor`), "target" from the actuator target."""
   if prior is not None and "encoder" in prior.names:
     if encoder is None:
       raise ValueError("the prior's memory holds encoder features: pass its WindowEncoder")
     if encoder.window > cfg.history:
       raise ValueError(f"history ({cfg.history}) must be >= the encoder window ({encoder.window})")
-  act = None if prior is None else prior_fn(prior, encoder)
+  check_anchor(anchor)
+  anchor_fn = measured_anchor(base) if anchor == "measured" else None
+  act = None if prior is None else prior_fn(prior, encoder, anchor_fn)
   reward = alignment_reward(cfg) if cfg.reward.scheme != "task" else None
   return task_env.stack(base, cfg, act, demos, reward, alpha, prior_gain)
 
@@ -109,6 +134,12 @@ class Prior:
   policy: retrieval_prior.RetrievalPrior
   demos: object                                 # retarget.RobotRateDemos
   encoder: encoder_prior.WindowEncoder | None = None
+  anchor: str = "target"                        # ANCHORS: what its deltas move from
+
+
+def check_anchor(anchor: str) -> None:
+  if anchor not in ANCHORS:
+    raise ValueError(f"prior.anchor must be one of {ANCHORS}, got {anchor!r}")
 
 
 def env_for_variant(base, task_cfg: config_dict.ConfigDict, variant: Variant, prior: Prior):
@@ -117,15 +148,17 @@ def env_for_variant(base, task_cfg: config_dict.ConfigDict, variant: Variant, pr
   task = task_config(task_cfg, variant)
   if variant.kind == "ppo":
     return build(base, task, None, prior.demos if task.reward.scheme != "task" else None)
-  return build(base, task, prior.policy, prior.demos, encoder=prior.encoder)
+  return build(base, task, prior.policy, prior.demos, encoder=prior.encoder, anchor=prior.anchor)
 
 
 def build_prior(demos, modality: str, k: int, mode: str,
                 encoder: encoder_prior.WindowEncoder | None = None, windows: dict | None = None,
-                chunk: int = 256) -> Prior:
+                chunk: int = 256, anchor: str = "target") -> Prior:
   """The frozen prior over robot-rate `demos` retrieving on `modality`. With `encoder`,
   its embeddings of `windows` (stream -> [M, H, ...], from
-  `mjx_tactile.datasets.windows.memory_windows`) replace the raw taxels and F/T."""
+  `mjx_tactile.datasets.windows.memory_windows`) replace the raw taxels and F/T. `anchor`:
+  see `build`."""
+  check_anchor(anchor)
   steps = retrieval_prior.memory_steps(demos)
   if encoder is not None:
     encode = jax.jit(encoder.encode)
@@ -134,4 +167,4 @@ def build_prior(demos, modality: str, k: int, mode: str,
         for i in range(0, len(windows["action"]), chunk)])
   policy = retrieval_prior.RetrievalPrior.create(
       steps, retrieval_prior.inputs_for(modality, encoder is not None), k=k, mode=mode)
-  return Prior(policy, demos, encoder)
+  return Prior(policy, demos, encoder, anchor)

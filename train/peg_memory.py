@@ -102,7 +102,9 @@ def build_prior(cfg, base, modality: str, command: str, job: str = "residual") -
   if cfg.prior.encoder == "masked_trajectory":
     encoder = train_encoder(cfg, demos, base.config.ctrl_dt, job)
     memory_windows = windows.memory_windows(demos, encoder.window, encoder.pad)
-  prior = task.build_prior(demos, modality, cfg.prior.k, cfg.prior.mode, encoder, memory_windows)
-  print(f"[{job}] prior: {cfg.prior.mode}, k={cfg.prior.k}, {prior.policy.size} steps from "
+  prior = task.build_prior(demos, modality, cfg.prior.k, cfg.prior.mode, encoder, memory_windows,
+                           anchor=cfg.prior.anchor)
+  print(f"[{job}] prior: {cfg.prior.mode}, k={cfg.prior.k}, anchor {cfg.prior.anchor}, "
+        f"{prior.policy.size} steps from "
         f"{len(demos.length)} successful demonstrations, inputs {prior.policy.names}")
   return prior

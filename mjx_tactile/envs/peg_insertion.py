@@ -152,6 +152,7 @@ class PegInsertion(mjx_env.MjxEnv):
     # grasp offsets in the pad plane: along x, along z, and the rotation about the pad normal
     self._grasp_ctrl = np.array([grasp["grasp_x"], grasp["grasp_z"], grasp["grasp_ry"]])
     self._grasp_qpos = np.array([m.jnt_qposadr[m.actuator_trnid[a, 0]] for a in self._grasp_ctrl])
+    self._hand_qpos = np.array([m.jnt_qposadr[m.actuator_trnid[a, 0]] for a in self._hand_ctrl])
     self._hole_slots, self._hole_efc = self._hole_contact_slots()
     self._hole_inner_radius = (min(cfg.scene.peg_size, scene.hole_peg_size(cfg.scene)) / 2
                                + cfg.scene.clearance / 2)
@@ -227,6 +228,11 @@ class PegInsertion(mjx_env.MjxEnv):
                "blowup": jnp.zeros(())}
     return State(pipeline_state=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
                  metrics=metrics, info=info)
+
+  def hand_tracking_error(self, state: State) -> jax.Array:
+    """[6] the hand joints' measured positions minus their actuator targets (m, rad): how
+    far a blocked hand lags the target that its actions have moved."""
+    return state.pipeline_state.qpos[self._hand_qpos] - state.info["target"]
 
   def _offset_direction(self, rng: jax.Array) -> jax.Array:
     """[] rad, direction of the hole's offset from under the peg."""
