@@ -10,7 +10,7 @@ from mjx_tactile.datasets import episodes as ep
 from mjx_tactile.datasets import manifest
 from mjx_tactile.experts import teleoperation as teleop
 
-EPISODES = 10
+EPISODES = 6   # 10 until 2026-12-23: the rollout, unlike the compile, grows with it
 
 
 @pytest.fixture(scope="module")

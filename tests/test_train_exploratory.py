@@ -307,7 +307,12 @@ def test_the_cli_trains_table_one_on_a_generated_dataset_and_resumes(tmp_path):
              "--config.studies=table1", "--config.model_overrides.kernel=(4, 4, 6)",
              "--config.steps=4", "--config.batch_size=4",
              "--config.validate_every=2", "--config.checkpoint_every=2"]
-  first = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=REPO)
+  # the session's compilation cache: the press runs load the programs of the press_tilt
+  # runs (the same clip shapes) instead of compiling them again
+  env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=jax.config.jax_compilation_cache_dir,
+             JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1")
+  first = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=REPO,
+                         env=env)
   assert first.returncode == 0, first.stderr
   results = json.load(open(os.path.join(workdir, "results.json")))
   for motion in estimation.MOTIONS:
@@ -320,7 +325,8 @@ def test_the_cli_trains_table_one_on_a_generated_dataset_and_resumes(tmp_path):
   assert verdicts["Table II: the full Conv3D-TS is at or below every ablation"] == "not measured"
   final = os.path.join(workdir, "cnn_lstm-press", job.FINAL_METRICS)
   before = os.path.getmtime(final)
-  again = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=REPO)
+  again = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=REPO,
+                         env=env)
   assert again.returncode == 0, again.stderr
   assert os.path.getmtime(final) == before
   assert "report:" in again.stdout

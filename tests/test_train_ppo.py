@@ -1,5 +1,8 @@
-"""A real two-iteration brax PPO run of the residual task that checkpoints and resumes as
-train.ppo documents, and the finite check on checkpoints."""
+"""A real brax PPO run of the residual task, interrupted by Ctrl-C as it checkpoints the
+first of its two iterations, then resumed, as train.ppo documents; and the finite check
+on checkpoints. (Every train() call compiles brax's training epoch anew, twice for a call
+of two iterations, ~60 s each on 2 cores: brax's host callback keeps the epoch out of the
+compilation cache. So the interrupted run trains one iteration and the resume the other.)"""
 
 import json
 import os
@@ -34,17 +37,32 @@ def ppo_setup(tmp_path_factory):
   env = task.env_for_variant(base, cfg.task, variant, task.Prior(prior, demos))
   workdir = str(tmp_path_factory.mktemp("residual"))
   run_dir = os.path.join(workdir, "variants", "residual_hybrid")
-  summary = ppo.train(env, cfg, run_dir, "residual_hybrid", residual.FIXED_KEYS, resume=False,
-                      progress=False)
-  return cfg, env, run_dir, summary
+  save, interrupted = RunDirectory.save, []
+
+  def ctrl_c_at_the_first_checkpoint(self, step, state):
+    if not interrupted:             # in brax's loop, between its iterations: train's handler
+      interrupted.append(step)      # saves the params it was about to checkpoint
+      raise KeyboardInterrupt
+    save(self, step, state)
+
+  with pytest.MonkeyPatch.context() as patch:
+    patch.setattr(RunDirectory, "save", ctrl_c_at_the_first_checkpoint)
+    with pytest.raises(KeyboardInterrupt):
+      ppo.train(env, cfg, run_dir, "residual_hybrid", residual.FIXED_KEYS, resume=False,
+                progress=False)
+  assert interrupted == [40]
+  return cfg, env, run_dir
+
+
+def _checkpoint_steps(run_dir):
+  return sorted(int(s) for s in os.listdir(os.path.join(run_dir, "checkpoints")) if s.isdigit())
 
 
 @pytest.mark.slow   # compiles the env step and trains PPO
-def test_two_iteration_ppo_run_writes_checkpoints(ppo_setup):
-  cfg, env, run_dir, summary = ppo_setup
-  steps = sorted(int(s) for s in os.listdir(os.path.join(run_dir, "checkpoints")) if s.isdigit())
-  assert steps == [40, 80]          # one per iteration after the first, 2 kept
-  assert summary["env_steps"] == 80 and summary["resumed_from"] == 0
+def test_an_interrupted_ppo_run_keeps_its_first_iteration_checkpoint(ppo_setup):
+  cfg, env, run_dir = ppo_setup
+  assert _checkpoint_steps(run_dir) == [40]
+  assert not os.path.exists(os.path.join(run_dir, "done.json"))
   with open(os.path.join(run_dir, "metrics.csv")) as f:
     assert f.readline().startswith("env_steps,")
   _, params = ppo.load_params(cfg.ppo, env, run_dir, cfg.seed)
@@ -55,13 +73,9 @@ def test_two_iteration_ppo_run_writes_checkpoints(ppo_setup):
 
 @pytest.mark.slow   # compiles the env step and trains PPO
 def test_resume_restores_the_checkpointed_params_and_trains_the_remaining_steps(ppo_setup):
-  cfg, env, run_dir, _ = ppo_setup
+  cfg, env, run_dir = ppo_setup
   _, template = ppo.init_params(cfg.ppo, env, cfg.seed)
   checkpoints = os.path.join(run_dir, "checkpoints")
-  # an interrupted run: the final checkpoint and done.json are gone, step 40 remains
-  import orbax.checkpoint as ocp
-  ocp.CheckpointManager(os.path.abspath(checkpoints)).delete(80)
-  os.remove(os.path.join(run_dir, "done.json"))
   restored, step = restore_latest(checkpoints, {"params": template})
   assert step == 40
   with pytest.raises(SystemExit, match="--resume"):
@@ -71,6 +85,7 @@ def test_resume_restores_the_checkpointed_params_and_trains_the_remaining_steps(
                       progress=False)
   assert summary["resumed_from"] == 40 and summary["env_steps"] == 80
   assert summary["resume_started_from_checkpoint"] is True   # brax started from them, exactly
+  assert _checkpoint_steps(run_dir) == [40, 80]   # one per iteration, 2 kept
   final, step = restore_latest(checkpoints, {"params": template})
   assert step == 80
   # warm start, as documented: training went on from the restored params (they changed)
@@ -79,6 +94,10 @@ def test_resume_restores_the_checkpointed_params_and_trains_the_remaining_steps(
   assert any(changed)
   with open(os.path.join(run_dir, "done.json")) as f:
     assert json.load(f)["resumed_from"] == 40
+  # a finished run is not retrained: its summary comes back as it was
+  again = ppo.train(env, cfg, run_dir, "residual_hybrid", residual.FIXED_KEYS, resume=True,
+                    progress=False)
+  assert again == summary
 
 
 def test_non_finite_params_are_never_checkpointed_and_the_last_good_one_stays(tmp_path):
