@@ -56,11 +56,11 @@ case "$1" in
     # RESIDUAL_TIMEOUT (default 560 s) bounds train.residual; each evaluated row is logged as
     # it comes, so a run cut short still returns the rows it finished. RESIDUAL_STEPS
     # (default 1M) is PPO's env steps; RESIDUAL_ARGS="--resume" continues a cut PPO run of
-    # a warm machine's workdir.
+    # a warm machine's workdir; RESIDUAL_WORK (default runs/gpu_residual) is that workdir.
     # All share one workdir and dataset under runs/ (ignored, so a warm machine keeps them):
     # a variant trained by an earlier call is skipped and only evaluated on the new conditions.
     export MJX_TACTILE_JAX_CACHE=$PWD/runs/jax_cache
-    work=runs/gpu_residual; demos=runs/gpu_demos
+    work=${RESIDUAL_WORK:-runs/gpu_residual}; demos=runs/gpu_demos
     variants="('prior','residual_hybrid')"
     seen="({'scene.peg_size': 0.02},)"; unseen="({'scene.peg_size': 0.025},)"
     # configs/residual.py UNSEEN_TILT and UNSEEN_MISALIGN: a 15 mm peg, exactly 3 deg hole tilt or 10 deg grasp misalignment

@@ -1,5 +1,5 @@
-"""A real brax PPO run of the residual task, interrupted by Ctrl-C as it checkpoints the
-first of its two iterations, then resumed, as train.ppo documents; and the finite check
+"""A real brax PPO run of the residual task, interrupted by Ctrl-C just after it checkpoints
+the first of its two iterations, then resumed, as train.ppo documents; and the finite check
 on checkpoints. (Every train() call compiles brax's training epoch anew, twice for a call
 of two iterations, ~60 s each on 2 cores: brax's host callback keeps the epoch out of the
 compilation cache. So the interrupted run trains one iteration and the resume the other.)"""
@@ -40,10 +40,10 @@ def ppo_setup(tmp_path_factory):
   save, interrupted = RunDirectory.save, []
 
   def ctrl_c_at_the_first_checkpoint(self, step, state):
-    if not interrupted:             # in brax's loop, between its iterations: train's handler
-      interrupted.append(step)      # saves the params it was about to checkpoint
-      raise KeyboardInterrupt
     save(self, step, state)
+    if not interrupted:             # in brax's loop, just after the checkpoint: train's
+      interrupted.append(step)      # handler must not save that step again
+      raise KeyboardInterrupt
 
   with pytest.MonkeyPatch.context() as patch:
     patch.setattr(RunDirectory, "save", ctrl_c_at_the_first_checkpoint)
@@ -122,3 +122,19 @@ def test_bad_ppo_sizes_are_refused_naming_the_field():
   cfg.ppo.batch_size = 3
   with pytest.raises(ValueError, match="ppo.batch_size x ppo.num_minibatches"):
     ppo.check(cfg.ppo)
+
+
+def test_ctrl_c_saves_the_latest_params_once():
+  class Run:
+    def __init__(self, latest):
+      self.latest, self.saved = latest, []
+
+    def latest_step(self):
+      return self.latest
+
+    def save(self, step, state):
+      self.saved.append(step)
+  fresh, done = Run(None), Run(40)
+  assert ppo.save_on_interrupt(fresh, {"w": 1}, 40) and fresh.saved == [40]
+  assert ppo.save_on_interrupt(done, {"w": 1}, 40) and done.saved == []   # already there
+  assert not ppo.save_on_interrupt(Run(None), None, 0)

@@ -143,10 +143,9 @@ def train(env, cfg: config_dict.ConfigDict, run_dir: str, name: str, fixed: tupl
         progress_fn=progress_fn, policy_params_fn=params_fn)
   except KeyboardInterrupt:
     bar.close()
-    if latest["params"] is not None and latest["steps"] > 0:
-      run.save(latest["steps"], {"params": latest["params"]})
-      print(f"\n[ppo] interrupted: saved {name} at env step {latest['steps']} in {run_dir}; "
-            "continue with --resume")
+    if save_on_interrupt(run, latest["params"], latest["steps"]):
+      print(f"\n[ppo] interrupted: {name} is saved at env step {latest['steps']} in "
+            f"{run_dir}; continue with --resume")
     run.close()
     raise
   except BaseException:
@@ -168,6 +167,17 @@ def train(env, cfg: config_dict.ConfigDict, run_dir: str, name: str, fixed: tupl
              "resume_started_from_checkpoint": latest.get("start_exact")}
   files.write_json(done_path, summary, indent=2)
   return summary
+
+
+def save_on_interrupt(run, params, steps: int) -> bool:
+  """On Ctrl-C: checkpoint the latest `params` (at env step `steps`) unless that step is
+  already checkpointed (orbax refuses a step twice, which would hide the interrupt);
+  whether there is a checkpoint of them now."""
+  if params is None or steps <= 0:
+    return False
+  if run.latest_step() != steps:
+    run.save(steps, {"params": params})
+  return True
 
 
 def load_params(ppo: config_dict.ConfigDict, env, run_dir: str, seed: int):
