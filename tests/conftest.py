@@ -27,10 +27,6 @@ import mjx_tactile  # noqa: E402
 TINY_ENV = {"ctrl_dt": 0.02, "episode_length": 40}
 # Fixtures that compile the peg env's step (~35 s on 2 cores): a test using one is slow.
 ENV_STEP_FIXTURES = {"env", "jit_reset", "jit_step"}
-# the slowest modules of the full suite on 2 cores (2026-12-23, --durations), longest first
-LONGEST_MODULES = ("test_train_ppo.py", "test_train_act.py", "test_demos_interruption.py",
-                   "test_train_exploratory.py", "test_train_vttb.py", "test_teleoperation.py",
-                   "test_zip_tie.py", "test_peg_blowup.py", "test_contour_wipe_expert.py")
 
 
 def pytest_collection_modifyitems(config, items):
@@ -38,17 +34,6 @@ def pytest_collection_modifyitems(config, items):
   for item in items:
     if ENV_STEP_FIXTURES & set(getattr(item, "fixturenames", ())):
       item.add_marker(pytest.mark.slow)
-  # the longest modules first, then the others with a slow test, then the rest (a stable
-  # sort keeps each module's own order), so that the fast modules even out the two
-  # workers' ends; a stale LONGEST_MODULES changes only the schedule
-  slow = {item.nodeid.split("::")[0] for item in items if item.get_closest_marker("slow")}
-
-  def rank(item):
-    module = item.nodeid.split("::")[0].rsplit("/", 1)[-1]
-    if module in LONGEST_MODULES:
-      return LONGEST_MODULES.index(module)
-    return len(LONGEST_MODULES) + (item.nodeid.split("::")[0] not in slow)
-  items.sort(key=rank)
 
 
 @pytest.fixture(scope="session")
