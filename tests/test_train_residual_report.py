@@ -1,7 +1,12 @@
-"""train.residual_report: verdicts computed from Wilson intervals, and the log line."""
+"""train.residual_report: verdicts computed from Wilson intervals, the log line, and the
+report's statement of the training distributions."""
 
+import numpy as np
+
+from configs import residual as residual_config
+from mjx_tactile import evaluation
 from mjx_tactile.evaluation import wilson_interval
-from train import residual_report
+from train import residual_evaluation, residual_report
 
 
 def test_report_verdicts_compare_success_and_safety_stops_by_wilson_intervals():
@@ -36,3 +41,28 @@ def test_result_line_states_the_counts_interval_and_stops():
   assert residual_report.result_line(row) == (
       "[residual] prior on seen peg 20 mm: 212/1000 = 21.2% "
                                        "[18.8, 23.8], 747 safety stops, peak force 9.7 / 14.0 N")
+
+
+def test_the_report_states_both_training_distributions(tmp_path):
+  cfg = residual_config.get_config("gpu")
+  results = []
+  for variant, successes in (("prior", 3), ("residual_hybrid", 7)):
+    n = 8
+    out = {"success": np.arange(n) < successes, "time_to_insert": np.full(n, 2.0),
+           "peak_force": np.full(n, 5.0), "safety_stop": np.zeros(n, bool),
+           "blowup": np.zeros(n, bool)}
+    results.append({"variant": variant, "split": "unseen",
+                    "condition": residual_evaluation.condition_name(dict(cfg.evaluation.unseen[3])),
+                    **evaluation.summarise(out)})
+  report = {"config": cfg.to_dict(), "results": results, "training": [], "video": None,
+            "device": "cpu:test", "wall_seconds": 1.0,
+            "training_distribution": residual_evaluation.training_distribution(
+                residual_evaluation.training_env_overrides(cfg)),
+            "memory_distribution": residual_evaluation.training_distribution({})}
+  residual_report.write(report, str(tmp_path), cfg)
+  text = (tmp_path / "report.md").read_text()
+  assert ("Training distribution (PPO): peg 20 mm, hole offset 3-10 mm in any direction, "
+          "hole tilt 0-1.5 deg about any horizontal axis, grasp misalignment 0-5 deg of "
+          "either sign, soft wrist off. Demonstrations (the prior's memory): peg 20 mm, "
+          "hole offset 3-10 mm in any direction, hole tilt 0 deg") in text
+  assert "| residual_hybrid | unseen | peg 15 mm, misalign 10 deg | 87.5%" in text
