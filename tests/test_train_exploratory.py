@@ -154,6 +154,7 @@ def straight_run(tmp_path_factory):
   return config, data, path
 
 
+@pytest.mark.slow   # the straight_run fixture trains two models: ~50 s with these tests
 def test_training_writes_run_directories_and_a_report(straight_run):
   config, data, path = straight_run
   assert path == os.path.join(config.workdir, "report.md")
@@ -177,6 +178,7 @@ def test_training_writes_run_directories_and_a_report(straight_run):
     assert os.path.getsize(os.path.join(config.workdir, png)) > 1000
 
 
+@pytest.mark.slow   # the straight_run fixture trains two models: ~50 s with these tests
 def test_an_interrupted_and_resumed_run_equals_an_uninterrupted_one(tmp_path, straight_run):
   config, data, _ = straight_run
   resumed = fx.tiny_config(str(tmp_path / "runs"), studies="", models="conv3d_ts",
@@ -196,6 +198,7 @@ def test_an_interrupted_and_resumed_run_equals_an_uninterrupted_one(tmp_path, st
   assert os.path.getmtime(os.path.join(resumed.workdir, name, job.FINAL_METRICS)) == before
 
 
+@pytest.mark.slow   # the straight_run fixture trains two models: ~50 s with these tests
 def test_a_workdir_of_another_model_config_is_refused(straight_run):
   config, data, _ = straight_run
   other = fx.tiny_config(config.workdir, studies="", models="cnn_lstm_ae", motions="press_tilt")
@@ -205,6 +208,7 @@ def test_a_workdir_of_another_model_config_is_refused(straight_run):
     job.run_all(other, progress=False, load=fake_load(data))
 
 
+@pytest.mark.slow   # the straight_run fixture trains two models: ~50 s with these tests
 def test_the_predictor_averages_the_checkpoints_outputs(straight_run):
   config, data, _ = straight_run
   workdir = os.path.join(config.workdir, "cnn_lstm_ae-press_tilt")
