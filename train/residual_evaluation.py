@@ -29,16 +29,13 @@ def env_overrides(cfg: config_dict.ConfigDict, condition: dict | None = None,
   return {**out, **(condition or {})}
 
 
-def _magnitude(condition: dict, field: str, unit: float, suffix: str) -> str | None:
-  """'3 deg' (min = max), 'up to 3 deg' (min 0) or '1-3 deg' for randomization `field`'s
-  range in `condition` (a PegInsertion override dict); None where it is 0."""
-  lo = condition.get(f"randomization.{field}_min", 0.0) / unit
-  hi = condition.get(f"randomization.{field}_max", 0.0) / unit
-  if not hi:
-    return None
-  if lo == hi or math.isclose(lo, hi):
-    return f"{hi:g} {suffix}"
-  return f"up to {hi:g} {suffix}" if not lo else f"{lo:g}-{hi:g} {suffix}"
+def _degrees(lo: float, hi: float, from_zero: str = "{lo:g}-{hi:g} deg") -> str:
+  """An angle range in rad as text: '3 deg' where lo = hi, `from_zero` where lo = 0,
+  else '1-3 deg'."""
+  lo, hi = math.degrees(lo), math.degrees(hi)
+  if math.isclose(lo, hi):
+    return f"{hi:g} deg"
+  return (from_zero if not lo else "{lo:g}-{hi:g} deg").format(lo=lo, hi=hi)
 
 
 def training_env_overrides(cfg: config_dict.ConfigDict, audio: bool = False) -> dict:
@@ -48,21 +45,29 @@ def training_env_overrides(cfg: config_dict.ConfigDict, audio: bool = False) -> 
   return {**env_overrides(cfg, None, audio), **train}
 
 
+def _resolved(overrides: dict) -> dict:
+  """The peg size, soft wrist and randomization values that PegInsertion `overrides` make
+  (unset ones at the env's defaults), under their override names."""
+  base = peg_insertion.default_config()
+  out = {"scene.peg_size": base.scene.peg_size, "scene.soft_wrist": base.scene.soft_wrist,
+         **{f"randomization.{k}": v for k, v in base.randomization.items()}}
+  return {k: overrides.get(k, v) for k, v in out.items()}
+
+
 def _ranges(overrides: dict) -> dict:
   """{variable: (low, high)} of the peg size, hole tilt and grasp misalignment that
-  PegInsertion `overrides` make (unset ones at the env's defaults)."""
-  scene, r = peg_insertion.default_config().scene, peg_insertion.default_config().randomization
-  size = overrides.get("scene.peg_size", scene.peg_size)
-  get = lambda k: overrides.get(f"randomization.{k}", r[k])
-  return {"peg size": (size, size),
-          "hole tilt": (get("hole_tilt_min"), get("hole_tilt_max")),
-          "grasp misalignment": (get("grasp_misalignment_min"), get("grasp_misalignment_max"))}
+  PegInsertion `overrides` make."""
+  v = _resolved(overrides)
+  span = lambda field: (v[f"randomization.{field}_min"], v[f"randomization.{field}_max"])
+  return {"peg size": (v["scene.peg_size"],) * 2, "hole tilt": span("hole_tilt"),
+          "grasp misalignment": span("grasp_misalignment")}
 
 
 def check_unseen_outside_training(cfg: config_dict.ConfigDict) -> None:
   """Refuse (ValueError, naming it) an unseen condition every variable of which lies
   inside the training distribution (issue 57: training must not contain the test values)."""
-  train = _ranges(training_env_overrides(cfg))
+  training = training_env_overrides(cfg)
+  train = _ranges(training)
   for condition in cfg.evaluation.unseen:
     test = _ranges(dict(condition))
     inside = all(train[v][0] - 1e-9 <= lo and hi <= train[v][1] + 1e-9
@@ -70,35 +75,30 @@ def check_unseen_outside_training(cfg: config_dict.ConfigDict) -> None:
     if inside:
       raise ValueError(
           f"evaluation.unseen condition '{condition_name(dict(condition))}' lies inside the "
-          f"training distribution ({training_distribution(training_env_overrides(cfg))}); "
+          f"training distribution ({training_distribution(training)}); "
           "narrow env.train_randomization or move the condition")
 
 
 def training_distribution(overrides: dict) -> str:
   """What PegInsertion `overrides` randomise, in words, every variable stated."""
-  base = peg_insertion.default_config()
-  r = {k: overrides.get(f"randomization.{k}", base.randomization[k])
-       for k in base.randomization.keys()}
-  size = overrides.get("scene.peg_size", base.scene.peg_size)
-  wrist = overrides.get("scene.soft_wrist", base.scene.soft_wrist)
-
-  def angle(field):
-    lo, hi = math.degrees(r[f"{field}_min"]), math.degrees(r[f"{field}_max"])
-    return f"{hi:g} deg" if math.isclose(lo, hi) else f"{lo:g}-{hi:g} deg"
-
-  return (f"peg {size * 1e3:g} mm, hole offset {r['hole_offset_min'] * 1e3:g}-"
-          f"{r['hole_offset_max'] * 1e3:g} mm in any direction, hole tilt "
+  v = _resolved(overrides)
+  angle = lambda field: _degrees(v[f"randomization.{field}_min"],
+                                 v[f"randomization.{field}_max"])
+  return (f"peg {v['scene.peg_size'] * 1e3:g} mm, hole offset "
+          f"{v['randomization.hole_offset_min'] * 1e3:g}-"
+          f"{v['randomization.hole_offset_max'] * 1e3:g} mm in any direction, hole tilt "
           f"{angle('hole_tilt')} about any horizontal axis, grasp misalignment "
           f"{angle('grasp_misalignment')} of either sign, soft wrist "
-          f"{'on' if wrist else 'off'}")
+          f"{'on' if v['scene.soft_wrist'] else 'off'}")
 
 
 def condition_name(condition: dict) -> str:
   parts = [f"peg {condition.get('scene.peg_size', 0.02) * 1000:g} mm"]
   for label, field in (("tilt", "hole_tilt"), ("misalign", "grasp_misalignment")):
-    text = _magnitude(condition, field, math.radians(1.0), "deg")
-    if text:
-      parts.append(f"{label} {text}")
+    hi = condition.get(f"randomization.{field}_max", 0.0)
+    if hi:
+      lo = condition.get(f"randomization.{field}_min", 0.0)
+      parts.append(f"{label} {_degrees(lo, hi, 'up to {hi:g} deg')}")
   return ", ".join(parts)
 
 

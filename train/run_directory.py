@@ -120,30 +120,25 @@ class RunDirectory:
     self._csv.writerow([step] + [scalars.get(c, "") for c in self._columns])
     self._csv_file.flush()
 
-  def logged(self, step: int, column: str) -> float | None:
-    """The last value metrics.csv holds for `column` at `step`; None if it holds none."""
-    self._csv_file.flush()
-    with open(self._csv_file.name, newline="") as f:
-      rows = list(csv.reader(f))
-    header, value = rows[0], None
-    if column not in header:
-      return None
-    at = header.index(column)
-    for row in rows[1:]:
-      if row and row[0] == str(step) and row[at] != "":
-        value = float(row[at])
-    return value
-
-  def logged_seconds(self, column: str = "seconds") -> float:
-    """Wall seconds of every process that trained this run, each to its last logged row:
-    `column` counts from its process's start, so a drop starts the next process's part."""
+  def _column(self, column: str) -> list[tuple[str, str]] | None:
+    """(step, value) of every metrics.csv row for `column`; None if it has no such column."""
     self._csv_file.flush()
     with open(self._csv_file.name, newline="") as f:
       rows = list(csv.reader(f))
     if column not in rows[0]:
-      return 0.0
+      return None
     at = rows[0].index(column)
-    values = [float(r[at]) for r in rows[1:] if r and r[at] != ""]
+    return [(row[0], row[at]) for row in rows[1:] if row]
+
+  def logged(self, step: int, column: str) -> float | None:
+    """The last value metrics.csv holds for `column` at `step`; None if it holds none."""
+    values = [float(v) for s, v in self._column(column) or () if s == str(step) and v != ""]
+    return values[-1] if values else None
+
+  def logged_seconds(self, column: str = "seconds") -> float:
+    """Wall seconds of every process that trained this run, each to its last logged row:
+    `column` counts from its process's start, so a drop starts the next process's part."""
+    values = [float(v) for _, v in self._column(column) or () if v != ""]
     ends = [a for a, b in zip(values, values[1:]) if b < a]
     return sum(ends) + (values[-1] if values else 0.0)
 
