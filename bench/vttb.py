@@ -8,12 +8,15 @@ Prints the device; MJX env steps/s at B = `--envs` with the tool camera and the 
 without the camera: its share of the step); C MuJoCo stepping the same scene and rendering
 the camera's depth with mujoco.Renderer on every core, the baseline; per model the jitted
 Adam update's train steps/s and samples/s at batch 16 and history T on synthetic inputs of
-the env's image sizes (`--size gpu`: the seed's model sizes, configs/vttb.py:gpu); and the
+the env's image sizes (`--size gpu`: the seed's model sizes, configs/vttb.py:gpu), and the
+same model in train.vttb's own loop (`--job-steps`: batches built from recorded arrays,
+augmentation, the loss check); and the
 closed-loop evaluation's episodes/s and env steps/s with VTTB (random params) in
 `--eval-envs` envs.
 """
 
 import argparse
+import tempfile
 import time
 
 import jax
@@ -24,8 +27,11 @@ import optax
 import mjx_tactile
 from bench import bimanual as env_speed
 from configs import vttb as vttb_config
+from mjx_tactile.datasets import histories
 from models import vttb_registry
 from tasks import vttb
+from train import supervised
+from train import vttb as vttb_job
 
 
 def synthetic_batch(env, model_config, batch: int, rng) -> dict:
@@ -68,6 +74,49 @@ def bench_train(env, name: str, model_config, batch: int, steps: int) -> dict:
           "params": count}
 
 
+def synthetic_history(env, episodes: int, length: int, rng) -> histories.HistoryData:
+  """A recorded dataset's arrays at the env's image sizes, random values."""
+  (h, w), (th, tw) = env.observation_size["depth"], env.observation_size["tactile"]
+  steps = episodes * length
+  starts = np.repeat(np.arange(0, steps, length), length)
+  return histories.HistoryData(
+      depth=rng.uniform(0, env.config.camera.max_depth, (steps, h, w)).astype(np.float32),
+      tactile=rng.normal(0, 1e-3, (steps, th, tw)).astype(np.float32),
+      proprio=rng.normal(size=(steps, 7)).astype(np.float32),
+      action=rng.uniform(-1, 1, (steps, 6)).astype(np.float32),
+      episode_start=starts, episode_end=starts + length,
+      part=(env.config.scene.part,) * episodes, fps=1 / env.config.ctrl_dt)
+
+
+def bench_job_loop(env, name: str, size: str, steps: int) -> dict:
+  """train.vttb's own training loop (supervised.fit: host batches from recorded arrays,
+  augmentation, the loss check, logging) at batch 16: steps/s of a resumed fit of `steps`
+  steps, after a first fit of one step that compiles."""
+  config = vttb_config.get_config(size)
+  config.update(log_every=steps + 1, validate_every=steps + 1, checkpoint_every=steps + 1)
+  data = synthetic_history(env, 16, 100, np.random.default_rng(0))
+  norm = vttb.Normalization.from_arrays(vttb.statistics(data, config.stride))
+  history = config.model_config.history
+  batch_of = lambda idx: vttb.training_batch(data, idx, history, config.stride,
+                                             env.config.camera.max_depth,
+                                             config.tactile_max_depth, norm)
+  model = vttb_registry.make_policy_model(name, config.model_config)
+  params = jax.jit(model.init)(jax.random.PRNGKey(0), batch_of(np.arange(2)))
+  tx = optax.adam(config.learning_rate)
+  state = vttb_job.TrainState(jnp.zeros((), jnp.int32), params, tx.init(params))
+  train_step = vttb_job.make_train_step(name, config.model_config, config.augmentation, tx, 0)
+  with tempfile.TemporaryDirectory() as workdir:
+    timings = []
+    for total in (1, 1 + steps):
+      run = supervised.open_run(workdir, config, vttb_job.FIXED_KEYS, validation=False)
+      out = supervised.fit(run, state, train_step, batch_of, num_samples=data.num_steps,
+                           batch_size=16, total_steps=total, config=config, job="bench",
+                           desc="", progress=False)
+      run.close()
+      timings.append(out.timing["train_s"])
+  return {"steps_per_s": steps / timings[1], "first_step_s": timings[0]}
+
+
 def bench_closed_loop(env, model_config, envs: int) -> dict:
   """Episodes/s of tasks.vttb's evaluator (one pose) with random VTTB params."""
   rng = np.random.default_rng(0)
@@ -95,6 +144,8 @@ def main(argv=None):
   parser.add_argument("--size", choices=("gpu", "cpu"), default="gpu")
   parser.add_argument("--models", nargs="*", default=list(vttb_registry.MODELS))
   parser.add_argument("--train-steps", type=int, default=20)
+  parser.add_argument("--job-steps", type=int, default=50,
+                      help="steps of train.vttb's own loop per model; 0 skips it")
   parser.add_argument("--eval-envs", type=int, default=256, help="0 skips the closed loop")
   parser.add_argument("--episode-length", type=int, default=150)
   parser.add_argument("--c-envs", type=int, default=64, help="C MuJoCo envs; 0 skips it")
@@ -118,6 +169,11 @@ def main(argv=None):
     print(f"train {name} (batch 16, T={model_config.history}, {r['params'] / 1e6:.1f}M params): "
           f"{r['steps_per_s']:.2f} steps/s, {r['samples_per_s']:.0f} samples/s (compile "
           f"{r['compile_s']:.0f} s)", flush=True)
+    if args.job_steps:
+      r = bench_job_loop(env, name, args.size, args.job_steps)
+      print(f"train {name} in train.vttb's loop (host batches, augmentation, loss check): "
+            f"{r['steps_per_s']:.2f} steps/s (first step {r['first_step_s']:.0f} s)",
+            flush=True)
   if args.eval_envs:
     r = bench_closed_loop(env, model_config, args.eval_envs)
     print(f"closed loop, VTTB, {args.eval_envs} envs x {env.config.episode_length} steps: "

@@ -14,6 +14,7 @@ it (the sample of that step, exactly as training builds it) and applies 1 / stri
 predicted action, as the `stride` recorded steps summed to it.
 """
 
+import functools
 from collections.abc import Mapping
 
 import jax
@@ -71,11 +72,18 @@ def training_batch(data: histories.HistoryData, indices: np.ndarray, history: in
   proprio [B, T, ...], actions [B, T, 6] in [-1, 1] and step_is_pad [B, T]."""
   frames, is_pad = histories.history_indices(data, indices, history, stride)
   actions = histories.strided_actions(data, frames, stride)
-  batch = model_inputs(jnp.asarray(data.depth[frames]), jnp.asarray(data.tactile[frames]),
-                       jnp.asarray(data.proprio[frames]), camera_max_depth,
-                       tactile_max_depth, norm)
-  scaled = (jnp.asarray(actions) - norm.action_center) / norm.action_scale
-  return {**batch, "actions": jnp.clip(scaled, -1.0, 1.0), "step_is_pad": jnp.asarray(is_pad)}
+  return _scaled_batch(data.depth[frames], data.tactile[frames], data.proprio[frames], actions,
+                       is_pad, norm, camera_max_depth, tactile_max_depth)
+
+
+@functools.partial(jax.jit, static_argnames=("camera_max_depth", "tactile_max_depth"))
+def _scaled_batch(depth, tactile_depth, proprio, actions, is_pad, norm: Normalization,
+                  camera_max_depth: float, tactile_max_depth: float) -> dict:
+  """training_batch's scaling in one program: op by op, its dozen small ops each cost a
+  dispatch per train step."""
+  batch = model_inputs(depth, tactile_depth, proprio, camera_max_depth, tactile_max_depth, norm)
+  scaled = (actions - norm.action_center) / norm.action_scale
+  return {**batch, "actions": jnp.clip(scaled, -1.0, 1.0), "step_is_pad": is_pad}
 
 
 @struct.dataclass

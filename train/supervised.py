@@ -93,7 +93,8 @@ def fit(run: RunDirectory, state, train_step: Callable, batch_of: Callable, *,
   every `config.validate_every` steps `validate(state)` is, and a lower one saved as the
   best checkpoint; every `config.checkpoint_every` steps the state is saved; all three at
   the last step. A non-finite loss stops the run (FloatingPointError), keeping the last
-  good checkpoint. The logged `seconds` count from `started` (a perf_counter time;
+  good checkpoint; a step's loss is read while the next step runs, and before anything of
+  its step is written. The logged `seconds` count from `started` (a perf_counter time;
   default now). Closing `run` is the caller's, after it has written its results."""
   t0 = time.perf_counter() if started is None else started
   mesh = data_parallel.data_mesh()
@@ -106,7 +107,7 @@ def fit(run: RunDirectory, state, train_step: Callable, batch_of: Callable, *,
   steps_per_epoch = num_samples // batch_size
   bar = tqdm(total=total_steps, initial=int(state.step), desc=desc, unit="step",
              disable=not progress)
-  loss, val_loss, validated = float("nan"), None, None
+  loss, val_loss, validated, pending = float("nan"), None, None, None
   order_epoch, order = None, None
   timing = {"train_s": 0.0, "validation_s": 0.0, "checkpoint_s": 0.0}
   first_step = int(state.step)
@@ -119,14 +120,23 @@ def fit(run: RunDirectory, state, train_step: Callable, batch_of: Callable, *,
       t_step = time.perf_counter()
       batch = data_parallel.shard_batch(batch_of(order[i * batch_size:(i + 1) * batch_size]),
                                         mesh)
-      state, loss = train_step(state, batch)
-      loss = float(loss)
-      timing["train_s"] += time.perf_counter() - t_step
-      run.check_finite(loss, step)
+      state, step_loss = train_step(state, batch)
+      if pending is not None:
+        # the previous step's loss, read while this step runs: reading each step's own
+        # loss would leave the device idle while the host builds the next batch
+        loss = float(pending[1])
+        run.check_finite(loss, pending[0])
+      pending = (step, step_loss)
       done = step + 1
       last = done == total_steps
+      validating = validate and (done % config.validate_every == 0 or last)
+      if (validating or last or done % config.log_every == 0
+          or done % config.checkpoint_every == 0):   # nothing is written unchecked
+        loss, pending = float(step_loss), None
+        run.check_finite(loss, step)
+      timing["train_s"] += time.perf_counter() - t_step
       scalars = {}
-      if validate and (done % config.validate_every == 0 or last):
+      if validating:
         t_val = time.perf_counter()
         val_loss, validated = float(validate(state)), done
         timing["validation_s"] += time.perf_counter() - t_val
