@@ -122,14 +122,22 @@ def test_audio_observation_when_enabled():
   chex.assert_tree_all_finite(state.obs["audio"])
 
 
-@pytest.mark.slow
+def test_reset_holds_what_draw_episode_draws(env, jit_reset):
+  key = jax.random.PRNGKey(7)
+  state, drawn = jit_reset(key), jax.jit(env.draw_episode)(key)
+  for name, value in drawn.items():
+    np.testing.assert_allclose(state.info[name], value, atol=1e-7, err_msg=name)
+  np.testing.assert_allclose(state.pipeline_state.mocap_pos[0], drawn["hole_pos"])
+  assert float(jnp.abs(drawn["hole_pos"][:2]).max()) > 0
+
+
 def test_randomization_stays_in_its_ranges():
+  """The draws alone (`draw_episode`, what reset builds its episode from)."""
   unseen = mjx_tactile.make("PegInsertion", **{
       "randomization.hole_tilt_max": float(np.deg2rad(3.0)),
       "randomization.grasp_misalignment_max": float(np.deg2rad(10.0))})
   keys = jax.random.split(jax.random.PRNGKey(5), 64)
-  drawn = jax.jit(jax.vmap(unseen.reset))(keys)
-  info = drawn.info
+  info = jax.jit(jax.vmap(unseen.draw_episode))(keys)
   r = np.hypot(info["hole_pos"][:, 0], info["hole_pos"][:, 1])
   assert r.min() >= 0.003 - 1e-7 and r.max() <= 0.010 + 1e-7
   tilt = 2 * np.arccos(np.clip(np.asarray(info["hole_quat"][:, 0]), -1, 1))
@@ -145,16 +153,15 @@ def test_randomization_stays_in_its_ranges():
   seen = mjx_tactile.make("PegInsertion")
   runtime = {k: np.float32(v) for k, v in unseen.randomization_values().items()}
   assert runtime["hole_tilt_max"] > 0 and seen.randomization_values()["hole_tilt_max"] == 0
-  reset_at = jax.jit(jax.vmap(seen.reset, in_axes=(0, None)))
+  reset_at = jax.jit(jax.vmap(seen.draw_episode, in_axes=(0, None)))
   again = reset_at(keys, runtime)
   for key in ("hole_pos", "hole_quat", "grasp_yaw"):
-    np.testing.assert_allclose(again.info[key], info[key], atol=1e-7, err_msg=key)
-  np.testing.assert_allclose(again.pipeline_state.qpos, drawn.pipeline_state.qpos, atol=1e-6)
+    np.testing.assert_allclose(again[key], info[key], atol=1e-7, err_msg=key)
   with pytest.raises(ValueError, match="peg_size.*allowed"):
     seen.randomization_values({"peg_size": 0.01})
   # a fixed offset direction (train.tameso's four starts) keeps each episode's magnitude
   fixed = {**runtime, "hole_offset_direction": np.float32(np.pi / 2)}
-  turned = reset_at(keys, fixed).info["hole_pos"]
+  turned = reset_at(keys, fixed)["hole_pos"]
   np.testing.assert_allclose(turned[:, 0], 0.0, atol=1e-7)
   np.testing.assert_allclose(turned[:, 1], r, rtol=1e-5)
   # min = max: exactly seed 001's 3 deg tilt (random axis) and 10 deg misalignment (either
@@ -162,7 +169,7 @@ def test_randomization_stays_in_its_ranges():
   assert (np.asarray(info["grasp_yaw"]) > 0).any() and (np.asarray(info["grasp_yaw"]) < 0).any()
   exact = {**runtime, "hole_tilt_min": runtime["hole_tilt_max"],
            "grasp_misalignment_min": runtime["grasp_misalignment_max"]}
-  fixed_info = reset_at(keys, exact).info
+  fixed_info = reset_at(keys, exact)
   tilt = 2 * np.arccos(np.clip(np.asarray(fixed_info["hole_quat"][:, 0], np.float64), -1, 1))
   np.testing.assert_allclose(tilt, np.deg2rad(3.0), atol=2e-4)
   yaw = np.asarray(fixed_info["grasp_yaw"])

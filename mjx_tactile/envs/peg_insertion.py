@@ -191,23 +191,9 @@ class PegInsertion(mjx_env.MjxEnv):
     evaluation conditions of the same scene, and may hold "hole_offset_direction" (rad, a
     traceable scalar) to fix the hole offset's direction in place of its draw (seed 001's
     trials from four initial directions)."""
-    randomization = dict(randomization or {})
-    direction = randomization.pop("hole_offset_direction", None)
-    r = self.randomization_values(randomization)
-    k_dir, k_mag, k_tilt_axis, k_tilt, k_grasp = jax.random.split(rng, 5)
-    angle = (self._offset_direction(k_dir) if direction is None
-             else jnp.asarray(direction, jnp.float32))
-    magnitude = jax.random.uniform(k_mag, (), minval=r["hole_offset_min"],
-                                   maxval=r["hole_offset_max"])
-    hole_pos = jnp.stack([magnitude * jnp.cos(angle), magnitude * jnp.sin(angle), 0.0])
-    tilt_dir = jax.random.uniform(k_tilt_axis, (), minval=0.0, maxval=2 * jnp.pi)
-    tilt_axis = jnp.stack([jnp.cos(tilt_dir), jnp.sin(tilt_dir), 0.0])
-    tilt = jax.random.uniform(k_tilt, (), minval=r["hole_tilt_min"], maxval=r["hole_tilt_max"])
-    hole_quat = _quat_axis_angle(tilt_axis, tilt)
-    # one draw in [-1, 1) for the sign and the magnitude: min = 0 is uniform in +-max
-    u = jax.random.uniform(k_grasp, (), minval=-1.0, maxval=1.0)
-    lo, hi = r["grasp_misalignment_min"], r["grasp_misalignment_max"]
-    grasp_yaw = jnp.sign(u) * (lo + (hi - lo) * jnp.abs(u))
+    episode = self.draw_episode(rng, randomization)
+    hole_pos, hole_quat, grasp_yaw = (episode[k] for k in ("hole_pos", "hole_quat",
+                                                             "grasp_yaw"))
     offset = self._config.grasp_offset
     grasp = jnp.stack([jnp.asarray(offset.x), jnp.asarray(offset.z), grasp_yaw])
     ctrl = jnp.asarray(self._home_ctrl).at[self._grasp_ctrl].set(grasp)
@@ -228,6 +214,28 @@ class PegInsertion(mjx_env.MjxEnv):
                "blowup": jnp.zeros(())}
     return State(pipeline_state=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
                  metrics=metrics, info=info)
+
+  def draw_episode(self, rng: jax.Array, randomization: dict | None = None) -> dict:
+    """What `reset(rng, randomization)` draws, without the physics: "hole_pos" [3] m,
+    "hole_quat" [4] and "grasp_yaw" [] rad."""
+    randomization = dict(randomization or {})
+    direction = randomization.pop("hole_offset_direction", None)
+    r = self.randomization_values(randomization)
+    k_dir, k_mag, k_tilt_axis, k_tilt, k_grasp = jax.random.split(rng, 5)
+    angle = (self._offset_direction(k_dir) if direction is None
+             else jnp.asarray(direction, jnp.float32))
+    magnitude = jax.random.uniform(k_mag, (), minval=r["hole_offset_min"],
+                                   maxval=r["hole_offset_max"])
+    hole_pos = jnp.stack([magnitude * jnp.cos(angle), magnitude * jnp.sin(angle), 0.0])
+    tilt_dir = jax.random.uniform(k_tilt_axis, (), minval=0.0, maxval=2 * jnp.pi)
+    tilt_axis = jnp.stack([jnp.cos(tilt_dir), jnp.sin(tilt_dir), 0.0])
+    tilt = jax.random.uniform(k_tilt, (), minval=r["hole_tilt_min"], maxval=r["hole_tilt_max"])
+    hole_quat = _quat_axis_angle(tilt_axis, tilt)
+    # one draw in [-1, 1) for the sign and the magnitude: min = 0 is uniform in +-max
+    u = jax.random.uniform(k_grasp, (), minval=-1.0, maxval=1.0)
+    lo, hi = r["grasp_misalignment_min"], r["grasp_misalignment_max"]
+    grasp_yaw = jnp.sign(u) * (lo + (hi - lo) * jnp.abs(u))
+    return {"hole_pos": hole_pos, "hole_quat": hole_quat, "grasp_yaw": grasp_yaw}
 
   def hand_tracking_error(self, state: State) -> jax.Array:
     """[6] the hand joints' measured positions minus their actuator targets (m, rad): how
