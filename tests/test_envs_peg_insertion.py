@@ -82,10 +82,15 @@ def test_forced_blowup_resets_cleanly(jit_reset, jit_step):
   chex.assert_tree_all_finite(out.pipeline_state.qpos)
   assert np.isfinite(float(out.reward)) and float(out.reward) < 0
   np.testing.assert_allclose(out.pipeline_state.qpos, state.info["init_qpos"], atol=1e-6)
-  # and it goes on stepping from there
-  after = jit_step(out, jnp.zeros(6))
+  chex.assert_tree_all_finite(out.pipeline_state)   # no NaN left anywhere in its Data
+  # and it goes on stepping from there exactly as from its reset
+  after, fresh = jit_step(out, jnp.zeros(6)), jit_step(state, jnp.zeros(6))
   chex.assert_tree_all_finite(after.pipeline_state.qvel)
   assert float(after.metrics["blowup"]) == 0.0
+  np.testing.assert_allclose(after.pipeline_state.qpos, fresh.pipeline_state.qpos, atol=1e-6)
+  np.testing.assert_allclose(after.pipeline_state.qvel, fresh.pipeline_state.qvel, atol=1e-5)
+  for key in after.obs:
+    np.testing.assert_allclose(after.obs[key], fresh.obs[key], atol=1e-5, err_msg=key)
 
 
 @pytest.mark.slow

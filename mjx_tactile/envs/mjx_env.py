@@ -17,6 +17,10 @@ from mujoco import mjx
 from core.trees import tree_where
 from mjx_tactile import tactile
 
+# mjx.Data fields that a step reads and no step writes: a recovered env keeps them
+_INPUTS = ("time", "plugin_state", "qfrc_applied", "xfrc_applied", "eq_active", "mocap_pos",
+           "mocap_quat", "userdata")
+
 
 class MjxEnv(Env):
   @property
@@ -56,10 +60,12 @@ class MjxEnv(Env):
     return ~finite | fast
 
   def _recover(self, data: mjx.Data, info: dict, blowup: jax.Array) -> mjx.Data:
-    """Put a blown-up env back at its reset pose so that NaNs never propagate."""
-    clean = data.replace(
-        qpos=info["init_qpos"], qvel=jnp.zeros_like(data.qvel), qacc=jnp.zeros_like(data.qacc),
-        qacc_warmstart=jnp.zeros_like(data.qacc_warmstart), ctrl=info["init_ctrl"],
-        act=jnp.zeros_like(data.act))
-    clean = mjx.forward(self._mjx_model, clean)
+    """Put a blown-up env back at its reset pose so that NaNs never propagate: the reset's
+    qpos and ctrl, everything else zero (velocities, warm start, every derived field)
+    but the inputs (time, mocap poses, applied forces, ...). The next mjx.step derives
+    the rest from that state, as every step does. No forward pass here: under vmap it
+    would run on every step of every env (a third of a CPU step's compile time)."""
+    clean = jax.tree.map(jnp.zeros_like, data).replace(
+        qpos=info["init_qpos"], ctrl=info["init_ctrl"],
+        **{name: getattr(data, name) for name in _INPUTS})
     return tree_where(blowup, clean, data)
