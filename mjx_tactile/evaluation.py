@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from core.trees import tree_where
+from core.trees import scan_batch, tree_where
 
 # (policy params, observation) -> action
 PolicyFn = Callable[[Any, jax.Array], jax.Array]
@@ -44,10 +44,14 @@ def make_evaluator(reset_fn: Callable, step_fn: Callable, policy_fn: Callable,
   else:
     stateful, start_policy = policy_fn, policy_init
 
-  def one(params, reset_args, key):
-    state = reset_fn(key, reset_args)
+  def run(params, reset_args, keys):
+    first = jax.vmap(reset_fn, in_axes=(0, None))(keys, reset_args)
 
-    def body(carry, _):
+    def start(state):
+      return ((state, start_policy(params)), jnp.zeros((), bool), jnp.full((), jnp.nan),
+              {k: jnp.zeros(()) for k in peak}, {k: jnp.zeros((), bool) for k in flags})
+
+    def body(carry):
       (state, policy_state), done, t_success, peaks, flagged = carry
       action, next_policy_state = stateful(params, state.obs, policy_state)
       nxt = step_fn(state, action)
@@ -61,19 +65,14 @@ def make_evaluator(reset_fn: Callable, step_fn: Callable, policy_fn: Callable,
       keep = tree_where(done & ~live, (state, policy_state), (nxt, next_policy_state))
       return (keep, done, t_success, peaks, flagged), (record_fn(keep[0]) if record else None)
 
-    init = ((state, start_policy(params)), jnp.zeros((), bool), jnp.full((), jnp.nan),
-            {k: jnp.zeros(()) for k in peak}, {k: jnp.zeros((), bool) for k in flags})
-    (_, _, t_success, peaks, flagged), recorded = jax.lax.scan(
-        body, init, None, length=episode_length)
+    (_, _, t_success, peaks, flagged), recorded = scan_batch(start, body, first,
+                                                             episode_length)
     out = {"success": jnp.isfinite(t_success), "time_to_insert": t_success}
     out.update({f"peak_{k}": v for k, v in peaks.items()})
     out.update(flagged)
-    return out, ((recorded, record_fn(state)) if record else None)
-
-  def run(params, reset_args, keys):
-    out, recorded = jax.vmap(one, in_axes=(None, None, 0))(params, reset_args, keys)
     if record:
-      return out, jax.tree.map(lambda x: x[:record], recorded)
+      episodes = jax.tree.map(lambda x: jnp.swapaxes(x[:, :record], 0, 1), recorded)
+      return out, (episodes, jax.tree.map(lambda x: x[:record], jax.vmap(record_fn)(first)))
     return out
 
   return jax.jit(run)

@@ -17,7 +17,7 @@ from brax.envs.base import Env, State
 from flax import struct
 from ml_collections import config_dict
 
-from core.trees import tree_where
+from core.trees import scan_batch, tree_where
 
 
 class Phase(enum.IntEnum):
@@ -202,43 +202,38 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int,
   ctrl.validate(cfg)
   scale = jnp.array([env.config.action_scale.position] * 3)
 
-  def one(rng):
+  hold_steps = round(cfg.hold_time / env.config.ctrl_dt)
+
+  def start(rng):
     rng_reset, rng_expert = jax.random.split(rng)
     state = env.reset(rng_reset)
     expert = ctrl.init(state, rng_expert, cfg)
     home = state.obs["ee_pose"][:3]
+    return (state, expert, jnp.zeros((), bool), jnp.zeros((), bool), jnp.zeros((), jnp.int32),
+            home)
 
-    hold_steps = round(cfg.hold_time / env.config.ctrl_dt)
-
-    def body(carry, _):
-      state, expert, finished, succeeded, since_success = carry
-      target, next_expert = ctrl.act(state.obs, expert, cfg, home, env.config.ctrl_dt)
-      # env targets are hand-joint offsets from home; they move at most action_scale a step
-      delta = (target - home) - state.info["target"][:3]
-      action = jnp.concatenate([jnp.clip(delta / scale, -1.0, 1.0), jnp.zeros(3)])
-      stepped = env.step(state, action)
-      record = ({**state.obs, "qpos": state.pipeline_state.qpos}, action, expert.phase, ~finished)
-      state = tree_where(finished, state, stepped)
-      expert = tree_where(finished, expert, next_expert)
-      # after success the expert keeps pushing for hold_time, as a person stops only once
-      # the peg is felt home; a blow-up ends the episode at once
-      succeeded = succeeded | (~finished & (stepped.metrics["success"] > 0))
-      since_success = jnp.where(succeeded, since_success + 1, 0)
-      finished = finished | (stepped.metrics["blowup"] > 0) | (since_success > hold_steps)
-      return (state, expert, finished, succeeded, since_success), record
-
-    init_carry = (state, expert, jnp.zeros((), bool), jnp.zeros((), bool), jnp.zeros((), jnp.int32))
-    (_, _, _, success, _), (obs, action, phase, valid) = jax.lax.scan(
-        body, init_carry, None, length=steps)
-    return (obs, action, phase, valid, success, jnp.sum(valid).astype(jnp.int32),
-            state.info["hole_pos"])
+  def body(carry):
+    state, expert, finished, succeeded, since_success, home = carry
+    target, next_expert = ctrl.act(state.obs, expert, cfg, home, env.config.ctrl_dt)
+    # env targets are hand-joint offsets from home; they move at most action_scale a step
+    delta = (target - home) - state.info["target"][:3]
+    action = jnp.concatenate([jnp.clip(delta / scale, -1.0, 1.0), jnp.zeros(3)])
+    stepped = env.step(state, action)
+    record = ({**state.obs, "qpos": state.pipeline_state.qpos}, action, expert.phase, ~finished)
+    state = tree_where(finished, state, stepped)
+    expert = tree_where(finished, expert, next_expert)
+    # after success the expert keeps pushing for hold_time, as a person stops only once
+    # the peg is felt home; a blow-up ends the episode at once
+    succeeded = succeeded | (~finished & (stepped.metrics["success"] > 0))
+    since_success = jnp.where(succeeded, since_success + 1, 0)
+    finished = finished | (stepped.metrics["blowup"] > 0) | (since_success > hold_steps)
+    return (state, expert, finished, succeeded, since_success, home), record
 
   def run(keys):
-    out = jax.vmap(one)(keys)
-    obs, action, phase, valid, success, length, hole = out
-    time_major = lambda x: jnp.swapaxes(x, 0, 1)
-    return Demonstrations(obs=jax.tree.map(time_major, obs), action=time_major(action),
-                          phase=time_major(phase), valid=time_major(valid), success=success,
-                          length=length, hole_pos=hole)
+    final, (obs, action, phase, valid) = scan_batch(start, body, keys, steps)
+    state, _, _, success, _, _ = final
+    return Demonstrations(obs=obs, action=action, phase=phase, valid=valid, success=success,
+                          length=jnp.sum(valid, axis=0).astype(jnp.int32),
+                          hole_pos=state.info["hole_pos"])
 
   return jax.jit(run)
