@@ -50,20 +50,23 @@ def replay_actions(ee_pose: np.ndarray, fps: float, home: np.ndarray, scale: flo
 def make_replay(env, steps: int):
   """A jitted `(keys [B], actions [B, steps, 6]) -> success [B]`, open loop."""
 
-  def one(key, actions):
+  def start(key):
     rng_reset, _ = jax.random.split(key)   # the same split as expert.make_run: same hole
-    state = env.reset(rng_reset)
+    return env.reset(rng_reset), jnp.zeros((), bool)
 
-    def body(carry, action):
-      state, done = carry
-      nxt = env.step(state, action)
-      state = tree_where(done, state, nxt)
-      return (state, done | (nxt.done > 0)), None
+  def body(carry, action):
+    state, done = carry
+    nxt = env.step(state, action)
+    state = tree_where(done, state, nxt)
+    return (state, done | (nxt.done > 0)), None
 
-    (final, _), _ = jax.lax.scan(body, (state, jnp.zeros((), bool)), actions)
+  def run(keys, actions):
+    # core.trees.scan_batch's way (a scan of the vmapped step), with the actions as xs
+    (final, _), _ = jax.lax.scan(jax.vmap(body), jax.vmap(start)(keys),
+                                 jnp.swapaxes(actions, 0, 1))
     return final.metrics["success"] > 0
 
-  return jax.jit(jax.vmap(one))
+  return jax.jit(run)
 
 
 def replay_success(episodes: list[tuple[dict, dict]], demonstrator_name: str = "demonstrator",

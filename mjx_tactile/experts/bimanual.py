@@ -23,7 +23,7 @@ from brax.envs.base import Env
 from flax import struct
 from ml_collections import config_dict
 
-from core.trees import tree_where
+from core.trees import scan_batch, tree_where
 
 
 class Phase(enum.IntEnum):
@@ -273,41 +273,35 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int, task_name: str,
   hold_steps = round(hold_time / dt)
   flip_key = FLIP_KEYS[task_name]
 
-  def one(rng, blind):
+  def start(episode):
+    rng, blind = episode
     rng_reset, rng_expert = jax.random.split(rng)
     state = env.reset(rng_reset)
-    expert = init(state, rng_expert, cfg, blind)
+    return state, init(state, rng_expert, cfg, blind), jnp.zeros((), bool), jnp.zeros((), jnp.int32)
 
-    def body(carry, _):
-      state, expert, finished, since = carry
-      next_expert = act(state.obs, expert, cfg, task, grid, k_n, dt)
-      delta = next_expert.goal - state.info["target"]
-      arm_action = jnp.clip(delta / scale, -1.0, 1.0)
-      action = jnp.concatenate([arm_action, next_expert.gripper[:, None]], axis=1).ravel()
-      stepped = env.step(state, action)
-      record = (state.obs, action, expert.phase, ~finished)
-      state = tree_where(finished, state, stepped)
-      expert = tree_where(finished, expert, next_expert)
-      since = jnp.where(state.info["subtask_done"][-1], since + 1, 0)
-      finished = finished | (stepped.metrics["blowup"] > 0) | (since > hold_steps)
-      return (state, expert, finished, since), record
-
-    carry = (state, expert, jnp.zeros((), bool), jnp.zeros((), jnp.int32))
-    (state, expert, _, _), (obs, action, phase, valid) = jax.lax.scan(body, carry, None,
-                                                                      length=steps)
-    done = state.info["subtask_done"]
-    return (obs, action, phase, valid, done, done[-1], jnp.sum(valid).astype(jnp.int32),
-            expert.face, state.info[flip_key])
+  def body(carry):
+    state, expert, finished, since = carry
+    next_expert = act(state.obs, expert, cfg, task, grid, k_n, dt)
+    delta = next_expert.goal - state.info["target"]
+    arm_action = jnp.clip(delta / scale, -1.0, 1.0)
+    action = jnp.concatenate([arm_action, next_expert.gripper[:, None]], axis=1).ravel()
+    stepped = env.step(state, action)
+    record = (state.obs, action, expert.phase, ~finished)
+    state = tree_where(finished, state, stepped)
+    expert = tree_where(finished, expert, next_expert)
+    since = jnp.where(state.info["subtask_done"][-1], since + 1, 0)
+    finished = finished | (stepped.metrics["blowup"] > 0) | (since > hold_steps)
+    return (state, expert, finished, since), record
 
   def run(keys, blind=None):
     if blind is None:
       blind = jnp.full(keys.shape[:1], bool(cfg.blind))
-    obs, action, phase, valid, done, success, length, face, flipped = jax.vmap(one)(
-        keys, jnp.asarray(blind, bool))
-    tm = lambda x: jnp.swapaxes(x, 0, 1)
-    return Demonstrations(obs=jax.tree.map(tm, obs), action=tm(action), phase=tm(phase),
-                          valid=tm(valid), subtasks=done, success=success, length=length,
-                          face=face, flipped=flipped)
+    (state, expert, _, _), (obs, action, phase, valid) = scan_batch(
+        start, body, (keys, jnp.asarray(blind, bool)), steps)
+    done = state.info["subtask_done"]
+    return Demonstrations(obs=obs, action=action, phase=phase, valid=valid, subtasks=done,
+                          success=done[:, -1], length=jnp.sum(valid, axis=0).astype(jnp.int32),
+                          face=expert.face, flipped=state.info[flip_key])
 
   return jax.jit(run)
 

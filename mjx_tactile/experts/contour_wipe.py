@@ -14,7 +14,7 @@ Actions are the env's, [6] in [-1, 1] in its `action_frame`: the delta from the 
 to that target (`ContourWipe.delta_action`).
 
 Everything is a pure function of (env state, ExpertState), batched under jit (`make_run`,
-one `lax.scan` per episode, vmapped), as experts/bimanual.py.
+a `core.trees.scan_batch` of the episodes), as experts/bimanual.py.
 
 Episode files (`episodes_from_demonstrations`, datasets/episodes.py's layout):
   /observations/depth              [T, H, W] float32 tool-camera z-depth, m (the env's `depth`)
@@ -46,7 +46,7 @@ from brax.envs.base import Env
 from flax import struct
 from ml_collections import config_dict
 
-from core.trees import tree_where
+from core.trees import scan_batch, tree_where
 from mjx_tactile import cameras
 from mjx_tactile.envs import contour_wipe as wipe_env
 
@@ -171,43 +171,39 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int):
   an episode ends at the env's done (completed or a blow-up)."""
   validate(cfg)
 
-  def one(rng):
-    state = env.reset(rng)
-    noise_key = jax.random.fold_in(rng, 1)
+  def start(rng):
+    return (env.reset(rng), init(), jnp.zeros((), bool), jax.random.fold_in(rng, 1),
+            jnp.zeros((), jnp.int32))
 
-    def body(carry, t):
-      state, expert, finished = carry
-      expert_next, action = act(env, state, expert, cfg)
-      noise = cfg.action_noise * jax.random.normal(jax.random.fold_in(noise_key, t), (6,))
-      stepped = env.step(state, jnp.clip(action + noise, -1.0, 1.0))
-      data = state.pipeline_state
-      taxels = env.taxel_forces(data)
-      record = (state.obs, action, expert.phase, ~finished, state.info["normal_force"],
-                state.info["contact_force"], state.info["contact"], state.info["progress"],
-                jnp.concatenate([env.taxel_depth(data)[:, None], taxels], -1),
-                data.qpos[:6], jnp.concatenate([data.xpos[env.hand_body],
-                                                data.xquat[env.hand_body]]), state.info["ft"])
-      finished_next = finished | (stepped.done > 0)
-      state = tree_where(finished, state, stepped)
-      expert = tree_where(finished, expert, expert_next)
-      return (state, expert, finished_next), record
-
-    carry = (state, init(), jnp.zeros((), bool))
-    (state, _, _), records = jax.lax.scan(body, carry, jnp.arange(steps))
-    valid = records[3]
-    # the step whose action completed the episode is the last one recorded
-    return records, jnp.sum(valid).astype(jnp.int32), state.info["outcome"], state.info["pose"]
+  def body(carry):
+    state, expert, finished, noise_key, t = carry
+    expert_next, action = act(env, state, expert, cfg)
+    noise = cfg.action_noise * jax.random.normal(jax.random.fold_in(noise_key, t), (6,))
+    stepped = env.step(state, jnp.clip(action + noise, -1.0, 1.0))
+    data = state.pipeline_state
+    taxels = env.taxel_forces(data)
+    record = (state.obs, action, expert.phase, ~finished, state.info["normal_force"],
+              state.info["contact_force"], state.info["contact"], state.info["progress"],
+              jnp.concatenate([env.taxel_depth(data)[:, None], taxels], -1),
+              data.qpos[:6], jnp.concatenate([data.xpos[env.hand_body],
+                                              data.xquat[env.hand_body]]), state.info["ft"])
+    finished_next = finished | (stepped.done > 0)
+    state = tree_where(finished, state, stepped)
+    expert = tree_where(finished, expert, expert_next)
+    return (state, expert, finished_next, noise_key, t + 1), record
 
   def run(keys):
-    records, length, outcome, pose = jax.vmap(one)(keys)
-    tm = lambda x: jnp.swapaxes(x, 0, 1)
+    (state, *_), records = scan_batch(start, body, keys, steps)
     (obs, action, phase, valid, normal_force, contact_force, contact, progress, taxels, qpos,
-     ee_pose, ft) = jax.tree.map(tm, records)
+     ee_pose, ft) = records
+    # the step whose action completed the episode is the last one recorded
+    length = jnp.sum(valid, axis=0).astype(jnp.int32)
+    outcome = state.info["outcome"]
     return Demonstrations(obs=obs, action=action, phase=phase, valid=valid,
                           normal_force=normal_force, contact_force=contact_force,
                           contact=contact, progress=progress, taxels=taxels, qpos=qpos,
                           ee_pose=ee_pose, ft=ft, length=length, outcome=outcome,
-                          success=outcome == wipe_env.COMPLETED, pose=pose)
+                          success=outcome == wipe_env.COMPLETED, pose=state.info["pose"])
 
   return jax.jit(run)
 

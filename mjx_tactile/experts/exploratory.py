@@ -24,7 +24,7 @@ from brax.envs.base import Env
 from flax import struct
 from ml_collections import config_dict
 
-from core.trees import tree_where
+from core.trees import scan_batch, tree_where
 from mjx_tactile.scenes import peg_insertion as scene
 
 
@@ -225,40 +225,33 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int):
   friction = env.config.tactile.friction
   scale = jnp.asarray(env.action_range)
 
-  def one(rng):
-    state = env.reset(rng)
-    motion = init(state.obs)
+  def start(state):
+    return state, init(state.obs), jnp.zeros((), bool)
 
-    def body(carry, _):
-      state, motion, finished = carry
-      motion = act(state.obs, motion, cfg, lever, friction, dt)
-      action = jnp.clip(motion.target / scale, -1.0, 1.0)
-      stepped = env.step(state, action)
-      record = ({**state.obs, "qpos": state.pipeline_state.qpos}, action, motion.phase)
-      end = motion.collision_step + cfg.sample_steps
-      finished = finished | (stepped.metrics["blowup"] > 0) | (
-          (motion.collision_step >= 0) & (motion.step >= end))
-      return (tree_where(finished, state, stepped), motion, finished), record
-
-    carry = (state, motion, jnp.zeros((), bool))
-    (_, motion, _), (obs, action, phase) = jax.lax.scan(body, carry, None, length=steps)
-    collided = motion.collision_step >= 0
-    length = jnp.where(collided, jnp.minimum(motion.collision_step + cfg.sample_steps, steps),
-                       steps)
-    full = collided & (motion.collision_step + cfg.sample_steps <= steps)
-    return (obs, action, phase, length.astype(jnp.int32), motion.collision_step,
-            motion.slipped, full & ~motion.slipped, state.info["label"],
-            state.info["direction"], state.info["hole_pos"])
+  def body(carry):
+    state, motion, finished = carry
+    motion = act(state.obs, motion, cfg, lever, friction, dt)
+    action = jnp.clip(motion.target / scale, -1.0, 1.0)
+    stepped = env.step(state, action)
+    record = ({**state.obs, "qpos": state.pipeline_state.qpos}, action, motion.phase)
+    end = motion.collision_step + cfg.sample_steps
+    finished = finished | (stepped.metrics["blowup"] > 0) | (
+        (motion.collision_step >= 0) & (motion.step >= end))
+    return (tree_where(finished, state, stepped), motion, finished), record
 
   def run(keys):
-    obs, action, phase, length, collision, slipped, success, label, direction, hole = (
-        jax.vmap(one)(keys))
-    time_major = lambda x: jnp.swapaxes(x, 0, 1)
+    first = jax.vmap(env.reset)(keys)
+    (_, motion, _), (obs, action, phase) = scan_batch(start, body, first, steps)
+    collided = motion.collision_step >= 0
+    length = jnp.where(collided, jnp.minimum(motion.collision_step + cfg.sample_steps, steps),
+                       steps).astype(jnp.int32)
+    full = collided & (motion.collision_step + cfg.sample_steps <= steps)
     return Demonstrations(
-        obs=jax.tree.map(time_major, obs), action=time_major(action), phase=time_major(phase),
-        length=length, collision_step=collision,
-        baseline_step=jnp.full_like(length, cfg.settle_steps - 1), slipped=slipped,
-        success=success, label=label, direction=direction, hole_pos=hole)
+        obs=obs, action=action, phase=phase, length=length,
+        collision_step=motion.collision_step,
+        baseline_step=jnp.full_like(length, cfg.settle_steps - 1), slipped=motion.slipped,
+        success=full & ~motion.slipped, label=first.info["label"],
+        direction=first.info["direction"], hole_pos=first.info["hole_pos"])
 
   return jax.jit(run)
 
