@@ -7,6 +7,7 @@
 #   VTTB_MODELS=vttb VTTB_ARGS="--config.steps=5000" [VTTB_SEEN=a,b VTTB_UNSEEN=c]
 #     [VTTB_TRAIN_ONLY=1 VTTB_TRAIN_TIMEOUT=s VTTB_PROFILE=1] bash bench/device_runs.sh vttb
 #   [TAMESO_TIMEOUT=s TAMESO_ARGS="--config.x=y"] bash bench/device_runs.sh tameso
+#   bash bench/device_runs.sh vttb_speed
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
 # Before it, install the carried wheels; carry .gl too for the video (NOTES.md, Tooling).
 set -o pipefail
@@ -146,6 +147,11 @@ PY
       run=$work; [ "${models//,/}" != "$models" ] && run=$work/$m
       cp $run/metrics.csv "$OUT/vttb/${m}_metrics.csv"; cp $run/evaluation.json "$OUT/vttb/${m}_evaluation.json"
     done ;;
+  vttb_speed) # issue 56: why train.vttb ran ~14 steps/s against bench's bare update's 31:
+              # both in one run (bench.vttb --job-steps times train.vttb's own loop)
+    timeout 560 python3 -m bench.vttb --size gpu --models vttb no_tactile --envs 1024 \
+      --c-envs 0 --eval-envs 0 --job-steps 200 2>&1 | grep -v -E "Warning|^\[bench\]" \
+      | tee "$OUT/vttb_speed.txt" ;;
   tameso)     # issue 57: TaMeSo-bot's closed-loop Tables 1 and 3 (configs/tameso.py:gpu) on
               # its own teleoperated dataset; each finished cell lands in cells.json, so a call
               # cut by TAMESO_TIMEOUT (default 560 s) is continued by the next on a warm machine
@@ -156,5 +162,5 @@ PY
       | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "^I[0-9]{4}|Warning|^$|run/s|ep/s" \
       | tee "$OUT/tameso.log" | tail -40
     cp runs/gpu_tameso/report.md runs/gpu_tameso/cells.json "$OUT/tameso/" 2>/dev/null ;;
-  *) echo "usage: $0 first|sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant NAME|vttb|tameso"; exit 2 ;;
+  *) echo "usage: $0 first|sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant NAME|vttb|vttb_speed|tameso"; exit 2 ;;
 esac
