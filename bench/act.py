@@ -113,7 +113,7 @@ def main(argv=None):
   parser.add_argument("--steps", type=int, default=20)
   parser.add_argument("--peak-tflops", type=float, default=None)
   parser.add_argument("--camera-channels", type=int, default=1,
-                      help="1: the envs' depth images; 3: RGB, as bench.act_lerobot")
+                      help="1: the envs' depth images; 3: RGB, as peers.act_lerobot")
   args = parser.parse_args(argv)
   config = act_config.get_config(args.size).model
   config.cameras = ("top", "left_wrist", "right_wrist", "tactile")
