@@ -16,15 +16,19 @@ def tree_where(pred: jax.Array, on_true, on_false):
   return jax.tree.map(select, on_true, on_false)
 
 
-def scan_batch(init: Callable, step: Callable, xs, length: int):
+def scan_batch(init: Callable, step: Callable, xs, length: int, inputs=None):
   """(final carries [B, ...], outputs [T, B, ...]) of B independent sequences of `length`
   steps: `init(x)` is one sequence's first carry from its x (xs: a pytree [B, ...], e.g.
-  keys or first states), `step(carry) -> (carry, output)` one step of one sequence.
+  keys or first states), `step(carry) -> (carry, output)` one step of one sequence, or
+  `step(carry, input)` with per-step `inputs` (a pytree [B, T, ...]).
 
   The same as a vmap of a per-sequence lax.scan, but it scans a vmapped step. Batching a
   scan re-traces its body until the batching of every carry leaf settles, and a leaf
   that starts unbatched (a zero counter, a constant metric) costs one more pass each
   time, nested scans (an env step's physics substeps) inside every one of them: a peg
-  expert's rollout traced in 14 s that way and in 8 s this way."""
+  expert's rollout traced in 12-14 s that way and in 8 s this way."""
   carry = jax.vmap(init)(xs)
-  return jax.lax.scan(lambda c, _: jax.vmap(step)(c), carry, None, length=length)
+  if inputs is None:
+    return jax.lax.scan(lambda c, _: jax.vmap(step)(c), carry, None, length=length)
+  time_major = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), inputs)
+  return jax.lax.scan(jax.vmap(step), carry, time_major, length=length)

@@ -72,7 +72,8 @@ def make_evaluator(reset_fn: Callable, step_fn: Callable, policy_fn: Callable,
     out.update(flagged)
     if record:
       episodes = jax.tree.map(lambda x: jnp.swapaxes(x[:, :record], 0, 1), recorded)
-      return out, (episodes, jax.tree.map(lambda x: x[:record], jax.vmap(record_fn)(first)))
+      recorded_first = jax.tree.map(lambda x: x[:record], first)
+      return out, (episodes, jax.vmap(record_fn)(recorded_first))
     return out
 
   return jax.jit(run)

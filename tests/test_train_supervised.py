@@ -160,6 +160,19 @@ def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(problem, tmp_
   assert best <= 8
 
 
+def test_a_nan_between_logged_steps_is_caught_one_step_later_by_its_own_step(problem,
+                                                                            tmp_path):
+  # step 9 (done 10) is neither logged, validated nor saved: its loss is read while step
+  # 10 runs, and the run stops naming step 9 before anything of step 10 is written
+  config = _config()
+  config.update(log_every=7, validate_every=4, checkpoint_every=4)
+  with pytest.raises(FloatingPointError, match=r"at step 9; the last good checkpoint \(step 8\)"):
+    _fit(problem, tmp_path, train_step=problem["nan_step"], config=config)
+  assert sorted(map(int, os.listdir(tmp_path / "checkpoints"))) == [4, 8]
+  logged = [int(r.split(",")[0]) for r in open(tmp_path / "metrics.csv").read().splitlines()[1:]]
+  assert logged == [4, 7, 8]
+
+
 def test_preprocessing_is_loaded_back_equal_and_other_data_is_refused(tmp_path):
   config = _config()
   arrays = {"taxels.mean": np.arange(6, dtype=np.float32).reshape(2, 3),

@@ -130,8 +130,9 @@ def fit(run: RunDirectory, state, train_step: Callable, batch_of: Callable, *,
       done = step + 1
       last = done == total_steps
       validating = validate and (done % config.validate_every == 0 or last)
-      if (validating or last or done % config.log_every == 0
-          or done % config.checkpoint_every == 0):   # nothing is written unchecked
+      logging = validating or done % config.log_every == 0 or last
+      saving = done % config.checkpoint_every == 0 or last
+      if logging or saving:   # nothing of a step is written before its loss is checked
         loss, pending = float(step_loss), None
         run.check_finite(loss, step)
       timing["train_s"] += time.perf_counter() - t_step
@@ -144,10 +145,10 @@ def fit(run: RunDirectory, state, train_step: Callable, batch_of: Callable, *,
         best.offer(done, state, val_loss)
         timing["checkpoint_s"] += time.perf_counter() - t_save
         scalars["val_loss"] = val_loss
-      if done % config.log_every == 0 or last or scalars:
+      if logging:
         run.log(done, epoch=epoch, train_loss=loss, seconds=time.perf_counter() - t0, **scalars)
         bar.set_postfix(loss=f"{loss:.4f}")
-      if done % config.checkpoint_every == 0 or last:
+      if saving:
         t_save = time.perf_counter()
         run.save(done, state)
         timing["checkpoint_s"] += time.perf_counter() - t_save

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from core.trees import tree_where
+from core.trees import scan_batch, tree_where
 from mjx_tactile import embodiment as embodiments
 from mjx_tactile import envs
 from mjx_tactile.datasets import processing
@@ -61,9 +61,7 @@ def make_replay(env, steps: int):
     return (state, done | (nxt.done > 0)), None
 
   def run(keys, actions):
-    # core.trees.scan_batch's way (a scan of the vmapped step), with the actions as xs
-    (final, _), _ = jax.lax.scan(jax.vmap(body), jax.vmap(start)(keys),
-                                 jnp.swapaxes(actions, 0, 1))
+    (final, _), _ = scan_batch(start, body, keys, steps, inputs=actions)
     return final.metrics["success"] > 0
 
   return jax.jit(run)
