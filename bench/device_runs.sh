@@ -8,6 +8,7 @@
 #     [VTTB_TRAIN_ONLY=1 VTTB_TRAIN_TIMEOUT=s VTTB_PROFILE=1] bash bench/device_runs.sh vttb
 #   [TAMESO_TIMEOUT=s TAMESO_ARGS="--config.x=y"] bash bench/device_runs.sh tameso
 #   bash bench/device_runs.sh vttb_speed
+#   bash bench/device_runs.sh knn
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
 # Before it, install the carried wheels; carry .gl too for the video (NOTES.md, Tooling).
 set -o pipefail
@@ -41,6 +42,10 @@ case "$1" in
   retrieval)  # issue 4
     timeout 540 python3 -m bench.retrieval --keys 10000 100000 1000000 --encoder-steps 20 2>&1 \
       | grep -v Warning | tee "$OUT/retrieval.txt" ;;
+  knn)        # issue 58: exact knn beside its own distance matmul at 1M x 256 x 4096, k = 1
+              # and 5, Gaussian and trajectory (near-tie) memories, recall against float64
+    timeout 400 python3 -m bench.retrieval --keys 100000 1000000 --k 1 5 --no-faiss \
+      --encoder-steps 0 2>&1 | grep -v Warning | tee "$OUT/knn.txt" ;;
   residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant)
     # issue 5, cut to fit one 10-minute call each (H100 times of 2026-12-15):
     #   residual        prior + hybrid residual, seen 20 mm / unseen 25 mm        (458 s)
@@ -162,5 +167,5 @@ PY
       | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "^I[0-9]{4}|Warning|^$|run/s|ep/s" \
       | tee "$OUT/tameso.log" | tail -40
     cp runs/gpu_tameso/report.md runs/gpu_tameso/cells.json "$OUT/tameso/" 2>/dev/null ;;
-  *) echo "usage: $0 first|sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant NAME|vttb|vttb_speed|tameso"; exit 2 ;;
+  *) echo "usage: $0 first|sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant NAME|vttb|vttb_speed|tameso|knn"; exit 2 ;;
 esac

@@ -3,6 +3,12 @@ TaMeSo-bot's M = 32, efConstruction = 400, efSearch = 400) on all CPU cores of t
 machine, and train steps/s of the masked trajectory encoder.
 
   python -m bench.retrieval [--keys 10000 100000 1000000] [--queries 4096] [--dim 256]
+      [--k 1 5] [--data gaussian trajectory]
+
+Each line gives knn's time beside its own distance matmul's (the same precision, the
+[Q, M] product written out), both as TFLOP/s of that matmul's 2 Q M D, and recall against
+float64 brute force. "trajectory" memories hold random walks, whose neighbouring keys are
+near-ties.
 
 hnswlib ships no wheels, so faiss's IndexHNSWFlat is the HNSW peer. A peer that is not
 installed is reported as "not installed", never estimated.
@@ -35,13 +41,54 @@ def _best_of(fn, repeats=3):
   return best
 
 
-def bench_jax(keys: np.ndarray, queries: np.ndarray, chunk: int):
+def bench_jax(keys: np.ndarray, queries: np.ndarray, chunk: int, k: int):
+  """knn's seconds and its distance matmul's (the same precision, the [Q, M] output
+  written), the result and how many queries took the brute-force pass."""
   k_dev, q_dev = jax.device_put(keys), jax.device_put(queries)
-  f = jax.jit(lambda q, x: retrieval.knn(q, x, 1, chunk=chunk))
-  jax.block_until_ready(f(q_dev, k_dev))
+  f = jax.jit(lambda q, x: retrieval.knn_with_stats(q, x, k, chunk=chunk))
+  mm = jax.jit(retrieval.distance_matmul)
+  for _ in range(2):
+    jax.block_until_ready(f(q_dev, k_dev))
+    jax.block_until_ready(mm(q_dev, k_dev))
   seconds = _best_of(lambda: jax.block_until_ready(f(q_dev, k_dev)))
-  _, idx = f(q_dev, k_dev)
-  return len(queries) / seconds, np.asarray(idx)[:, 0]
+  matmul_seconds = _best_of(lambda: jax.block_until_ready(mm(q_dev, k_dev)))
+  d, idx, uncertified = f(q_dev, k_dev)
+  return seconds, matmul_seconds, np.asarray(idx), int(uncertified)
+
+
+def recall_float64(queries: np.ndarray, keys: np.ndarray, idx: np.ndarray, block: int = 32
+                   ) -> float:
+  """Fraction of the returned neighbours [Q, k] that are among each query's k nearest by
+  float64 brute force (a neighbour tied with the k-th within 1e-6 counts)."""
+  k = idx.shape[1]
+  keys64 = keys.astype(np.float64)
+  key_sq = (keys64 ** 2).sum(1)
+  hits = 0
+  for s in range(0, len(queries), block):
+    q = queries[s:s + block].astype(np.float64)
+    sq = (q ** 2).sum(1)[:, None] - 2 * q @ keys64.T + key_sq[None]
+    kth = np.partition(sq, k - 1, axis=1)[:, k - 1]
+    got = np.take_along_axis(sq, idx[s:s + block], 1)
+    hits += int((got <= kth[:, None] + 1e-6 * np.abs(kth[:, None])).sum())
+  return hits / idx.size
+
+
+def memory(kind: str, m: int, dim: int, num_queries: int, rng) -> tuple[np.ndarray, np.ndarray]:
+  """Keys [M, D] and queries [Q, D]. "gaussian": independent normal keys and queries.
+  "trajectory": a memory of random-walk trajectories of 1000 steps (step 1% of the spread),
+  queries next to its points, so neighbouring keys are near-ties."""
+  if kind == "gaussian":
+    return (rng.normal(size=(m, dim)).astype(np.float32),
+            rng.normal(size=(num_queries, dim)).astype(np.float32))
+  length = min(1000, m)
+  walks = -(-m // length)
+  keys = np.empty((walks * length, dim), np.float32)
+  for w in range(walks):
+    steps = 0.01 * rng.normal(size=(length, dim)).astype(np.float32)
+    keys[w * length:(w + 1) * length] = rng.normal(size=dim) + np.cumsum(steps, axis=0)
+  keys = keys[:m]
+  queries = keys[rng.integers(0, m, num_queries)] + 0.005 * rng.normal(size=(num_queries, dim))
+  return keys, queries.astype(np.float32)
 
 
 def bench_faiss(keys, queries, exact_idx):
@@ -101,31 +148,44 @@ def main(argv=None):
   parser.add_argument("--keys", type=int, nargs="+", default=[10_000, 100_000, 1_000_000])
   parser.add_argument("--queries", type=int, default=4096)
   parser.add_argument("--dim", type=int, default=256)
-  parser.add_argument("--chunk", type=int, default=65536)
+  parser.add_argument("--k", type=int, nargs="+", default=[1, 5])
+  parser.add_argument("--data", nargs="+", default=["gaussian", "trajectory"],
+                      choices=["gaussian", "trajectory"])
+  parser.add_argument("--chunk", type=int, default=None, help="knn's default if not given")
+  parser.add_argument("--recall-queries", type=int, default=256,
+                      help="queries checked against float64 brute force")
+  parser.add_argument("--no-faiss", action="store_true")
   parser.add_argument("--encoder-steps", type=int, default=20)
   args = parser.parse_args(argv)
-  print(f"device {_device()} | {os.cpu_count()} CPU cores | queries {args.queries} x {args.dim}")
+  print(f"device {_device()} | {os.cpu_count()} CPU cores | queries {args.queries} x "
+        f"{args.dim} | selection matmul {retrieval.selection_matmul()}")
   rng = np.random.default_rng(0)
-  queries = rng.normal(size=(args.queries, args.dim)).astype(np.float32)
-  for m in args.keys:
-    keys = rng.normal(size=(m, args.dim)).astype(np.float32)
-    qps, idx = bench_jax(keys, queries, args.chunk)
-    check = min(256, len(queries))   # recall of the JAX result against NumPy brute force
-    sq = ((queries[:check] ** 2).sum(1)[:, None] - 2 * queries[:check] @ keys.T
-          + (keys ** 2).sum(1)[None])
-    recall_jax = float(np.mean(np.argmin(sq, axis=1) == idx[:check]))
-    line = (f"M={m:>9,}: JAX exact knn {qps:,.0f} q/s, recall@1 {recall_jax:.3f} "
-            f"(vs NumPy, {check} queries)")
-    peers = bench_faiss(keys, queries, idx)
-    if peers is None:
-      line += " | faiss-cpu: not installed"
-    else:
-      flat_qps, hnsw_qps, recall, build = peers
-      line += (f" | faiss IndexFlatL2 {flat_qps:,.0f} q/s | faiss HNSW {hnsw_qps:,.0f} q/s, "
-               f"recall@1 {recall:.3f}, build {build:.0f} s")
-    print(line, flush=True)
-  print(f"masked trajectory encoder (seed 001 size, batch 128): "
-        f"{bench_encoder(steps=args.encoder_steps):.1f} train steps/s")
+  for kind in args.data:
+    for m in args.keys:
+      keys, queries = memory(kind, m, args.dim, args.queries, rng)
+      flops = 2.0 * args.queries * m * args.dim
+      for k in args.k:
+        seconds, matmul_seconds, idx, uncertified = bench_jax(keys, queries, args.chunk, k)
+        check = min(args.recall_queries, len(queries))
+        recall = recall_float64(queries[:check], keys, idx[:check])
+        line = (f"{kind} M={m:>9,} k={k}: knn {1e3 * seconds:.2f} ms "
+                f"({args.queries / seconds:,.0f} q/s, {flops / seconds / 1e12:.1f} TFLOP/s) | "
+                f"its distance matmul {1e3 * matmul_seconds:.2f} ms "
+                f"({flops / matmul_seconds / 1e12:.1f} TFLOP/s) | knn / matmul "
+                f"{seconds / matmul_seconds:.2f}x | recall@{k} {recall:.3f} vs float64 "
+                f"({check} queries) | brute-force pass {uncertified}/{args.queries}")
+        if k == 1 and kind == "gaussian" and not args.no_faiss:
+          peers = bench_faiss(keys, queries, idx[:, 0])
+          if peers is None:
+            line += " | faiss-cpu: not installed"
+          else:
+            flat_qps, hnsw_qps, recall_h, build = peers
+            line += (f" | faiss IndexFlatL2 {flat_qps:,.0f} q/s | faiss HNSW {hnsw_qps:,.0f} "
+                     f"q/s, recall@1 {recall_h:.3f}, build {build:.0f} s")
+        print(line, flush=True)
+  if args.encoder_steps:
+    print(f"masked trajectory encoder (seed 001 size, batch 128): "
+          f"{bench_encoder(steps=args.encoder_steps):.1f} train steps/s")
 
 
 if __name__ == "__main__":

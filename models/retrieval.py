@@ -61,36 +61,175 @@ def _chunked_topk(sq_dist_fn, num_queries: int, num_keys: int, k: int, chunk: in
   return best_d, best_i
 
 
-def knn(queries: jax.Array, keys: jax.Array, k: int, chunk: int = 65536
-        ) -> tuple[jax.Array, jax.Array]:
-  """Exact L2 top-k: distances [Q, K] ascending and indices [Q, K] into `keys` [M, D].
+# rounding unit of the selection matmul's inputs, by the `matmul` argument of `knn`
+_INPUT_ROUNDING = {"f32": 0.0, "tf32": 2.0 ** -10, "bf16": 2.0 ** -8}
+_F32_UNIT = 2.0 ** -24
 
-  Keys are scanned in chunks of `chunk`, so memory is O(Q * chunk) whatever M is. The
-  candidates come from the matmul expansion |q|^2 - 2 q.k + |k|^2; the returned distances
-  are recomputed exactly from the differences. Queries holding NaN get indices -1 and
-  infinite distances under jit (eager calls raise), so a NaN is never retrieved.
-  """
-  _check_database(keys)
-  _check_queries(queries, keys, k)
+
+def selection_matmul(platform: str | None = None) -> str:
+  """The fastest matmul whose rounding `knn` can bound on `platform` (default: JAX's
+  default backend): TF32 tensor cores on an NVIDIA GPU, bf16 on a TPU, float32 elsewhere."""
+  platform = platform or jax.default_backend()
+  return {"gpu": "tf32", "cuda": "tf32", "tpu": "bf16"}.get(platform, "f32")
+
+
+def _dot_keys(q: jax.Array, block: jax.Array, matmul: str) -> jax.Array:
+  """[Q, C] q @ block.T in the selection precision, accumulated in float32."""
+  if matmul == "tf32":
+    return jnp.dot(q, block.T, precision="TF32_TF32_F32", preferred_element_type=jnp.float32)
+  if matmul == "bf16":
+    return jnp.dot(q.astype(jnp.bfloat16), block.astype(jnp.bfloat16).T,
+                   preferred_element_type=jnp.float32)
+  # float32: a CPU's DEFAULT is full float32 and faster than HIGHEST's code path there
+  # (tests/test_retrieval.py checks the bound); elsewhere ask for it
+  precision = None if jax.default_backend() == "cpu" else jax.lax.Precision.HIGHEST
+  return jnp.dot(q, block.T, precision=precision)
+
+
+def distance_matmul(queries: jax.Array, keys: jax.Array, matmul: str = "auto") -> jax.Array:
+  """[Q, M] queries @ keys.T in the precision `knn` selects with: the matmul that `knn`'s
+  time is measured against (bench.retrieval)."""
+  if matmul == "auto":
+    matmul = selection_matmul()
+  if matmul not in _INPUT_ROUNDING:
+    raise ValueError(f"matmul must be 'auto' or one of {tuple(_INPUT_ROUNDING)}, got {matmul!r}")
+  return _dot_keys(queries, keys, matmul)
+
+
+def _exact_topk(queries: jax.Array, keys: jax.Array, valid: jax.Array, k: int, block: int
+                ) -> tuple[jax.Array, jax.Array]:
+  """Squared distances [F, k] ascending and indices [F, k] by brute force on the
+  differences, `block` keys at a time: `knn`'s path for queries its bound cannot certify."""
   m = keys.shape[0]
-  chunk = min(chunk, m)
-  pad = (-m) % chunk
-  padded = jnp.pad(keys, ((0, pad), (0, 0)))
-  key_sq = jnp.sum(padded * padded, axis=1)
-  q_sq = jnp.sum(queries * queries, axis=1, keepdims=True)
+  block = min(block, m)
+  padded = jnp.pad(keys, ((0, (-m) % block), (0, 0)))
 
   def sq_dist(start, size):
+    rows = jax.lax.dynamic_slice_in_dim(padded, start, size)
+    d = jnp.sum((queries[:, None] - rows[None]) ** 2, axis=-1)       # [F, size]
+    return jnp.where((start + jnp.arange(size) < valid)[None], d, jnp.inf)
+
+  return _chunked_topk(sq_dist, queries.shape[0], padded.shape[0], k, block)
+
+
+def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | None = None,
+                   group: int = 32, extra_groups: int | None = None, matmul: str = "auto",
+                   fallback_batch: int = 32, num_keys: jax.Array | int | None = None
+                   ) -> tuple[jax.Array, jax.Array, jax.Array]:
+  """`knn`, and how many queries [] its rounding bound could not certify (those took the
+  brute-force path). See `knn` for the arguments."""
+  _check_database(keys)
+  _check_queries(queries, keys, k)
+  if matmul == "auto":
+    matmul = selection_matmul()
+  if matmul not in _INPUT_ROUNDING:
+    raise ValueError(f"matmul must be 'auto' or one of {tuple(_INPUT_ROUNDING)}, got {matmul!r}")
+  if group < 1:
+    raise ValueError(f"group must be >= 1, got {group}")
+  m, dim = keys.shape
+  valid = m if num_keys is None else num_keys
+  real = jnp.arange(m) < valid                                       # [M]
+  # distances do not change under a shift; centring shrinks the rounding of the expansion
+  center = jnp.sum(jnp.where(real[:, None], keys, 0.0), 0) / jnp.maximum(valid, 1)
+  centred = jnp.where(real[:, None], keys - center, 0.0)
+  q_centred = queries - center
+  group = min(group, m)
+  if chunk is None:   # measured: a CPU's caches favour small blocks, a GPU's launches large
+    chunk = 8192 if jax.default_backend() == "cpu" else 65536
+  chunk = max(group, min(chunk, -(-m // group) * group) // group * group)
+  padded = jnp.pad(centred, ((0, (-m) % chunk), (0, 0)))
+  key_sq = jnp.sum(padded * padded, axis=1)
+  key_sq = jnp.where(jnp.arange(padded.shape[0]) < valid, key_sq, jnp.inf)   # padding: never near
+  q_sq = jnp.sum(q_centred * q_centred, axis=1, keepdims=True)
+  num_groups = padded.shape[0] // group
+  per_chunk = chunk // group
+  selected = min(k + (max(4, k) if extra_groups is None else extra_groups), num_groups)
+  kept = min(selected + 1, num_groups)       # one more: the nearest group left out
+
+  def group_minima(start, size):
     block = jax.lax.dynamic_slice_in_dim(padded, start, size)
     block_sq = jax.lax.dynamic_slice_in_dim(key_sq, start, size)
-    return q_sq - 2.0 * queries @ block.T + block_sq[None]
+    approx = q_sq - 2.0 * _dot_keys(q_centred, block, matmul) + block_sq[None]   # [Q, C]
+    return jnp.min(approx.reshape(approx.shape[0], size // group, group), axis=-1)
 
-  _, idx = _chunked_topk(sq_dist, queries.shape[0], m, k, chunk)
-  exact = jnp.sqrt(jnp.sum((queries[:, None] - keys[idx]) ** 2, axis=-1))
-  order = jnp.argsort(exact, axis=1)   # re-sort on the exact distances
-  exact = jnp.take_along_axis(exact, order, axis=1)
-  idx = jnp.take_along_axis(idx, order, axis=1)
-  finite = jnp.all(jnp.isfinite(queries), axis=1, keepdims=True)
-  return jnp.where(finite, exact, jnp.inf), jnp.where(finite, idx, -1)
+  num_queries = queries.shape[0]
+
+  def body(carry, c):
+    best, best_g = carry
+    minima = group_minima(c * chunk, chunk)                          # [Q, C / G]
+    ids = c * per_chunk + jnp.arange(per_chunk)
+    neg, pick = jax.lax.top_k(-jnp.concatenate([best, minima], 1), kept)
+    merged_g = jnp.concatenate([best_g, jnp.broadcast_to(ids, minima.shape)], 1)
+    return (-neg, jnp.take_along_axis(merged_g, pick, 1)), None
+
+  init = (jnp.full((num_queries, kept), jnp.inf), jnp.full((num_queries, kept), -1, jnp.int32))
+  (best, best_g), _ = jax.lax.scan(body, init, jnp.arange(padded.shape[0] // chunk))
+
+  # exact squared distances of every key in the selected groups, from the raw inputs
+  cand = (best_g[:, :selected, None] * group + jnp.arange(group)).reshape(num_queries, -1)
+  rows = jnp.take(keys, jnp.clip(cand, 0, m - 1), axis=0)            # [Q, S * G, D]
+  cand_sq = jnp.sum((queries[:, None] - rows) ** 2, axis=-1)
+  cand_sq = jnp.where((cand >= 0) & (cand < valid), cand_sq, jnp.inf)   # -1: no group yet
+  neg, pick = jax.lax.top_k(-cand_sq, k)
+  exact_sq, idx = -neg, jnp.take_along_axis(cand, pick, 1)
+
+  # Certificate: the expansion's error is at most `bound` (|q| + max |k|)^2, so a key of a
+  # group left out lies at >= (its group's computed minimum) - that; if this exceeds the
+  # k-th exact distance (itself rounded by at most (D + 2) u), no key left out is nearer.
+  u_in = _INPUT_ROUNDING[matmul]
+  bound = 4.0 * u_in + (4 * dim + 24) * _F32_UNIT
+  radius = jnp.sqrt(jnp.max(jnp.where(real, jnp.sum(centred * centred, 1), 0.0)))
+  q_radius = jnp.sqrt(q_sq[:, 0])
+  slack = bound * (q_radius + radius) ** 2
+  left_out = best[:, selected] if kept > selected else jnp.full((num_queries,), jnp.inf)
+  kth = exact_sq[:, -1] * (1.0 + (dim + 2) * _F32_UNIT)
+  finite = jnp.all(jnp.isfinite(queries), axis=1)
+  pending = finite & ~(left_out - slack >= kth)
+
+  def uncertified(state):
+    return jnp.any(state[2])
+
+  def brute_force(state):
+    d_sq, ids, todo = state
+    rows_f = jnp.nonzero(todo, size=fallback_batch, fill_value=0)[0]          # [F]
+    take = todo[rows_f]
+    f_sq, f_ids = _exact_topk(queries[rows_f], keys, valid, k, max(256, 2 ** 25 // (
+        fallback_batch * dim)))
+    d_sq = d_sq.at[rows_f].set(jnp.where(take[:, None], f_sq, d_sq[rows_f]))
+    ids = ids.at[rows_f].set(jnp.where(take[:, None], f_ids, ids[rows_f]))
+    return d_sq, ids, todo.at[rows_f].set(False)
+
+  exact_sq, idx, _ = jax.lax.while_loop(uncertified, brute_force, (exact_sq, idx, pending))
+  dist = jnp.sqrt(exact_sq)
+  keep = finite[:, None] & jnp.isfinite(dist)
+  return (jnp.where(finite[:, None], dist, jnp.inf), jnp.where(keep, idx, -1),
+          jnp.sum(pending))
+
+
+def knn(queries: jax.Array, keys: jax.Array, k: int, chunk: int | None = None, group: int = 32,
+        extra_groups: int | None = None, matmul: str = "auto", fallback_batch: int = 32,
+        num_keys: jax.Array | int | None = None) -> tuple[jax.Array, jax.Array]:
+  """Exact L2 top-k: distances [Q, K] ascending and indices [Q, K] into `keys` [M, D].
+
+  Two stages. Selection: one matmul pass over the keys, `chunk` at a time (default 8192
+  on a CPU, 65536 elsewhere), in the fastest
+  precision whose rounding can be bounded (`matmul`: "auto" is TF32 on a GPU, bf16 on a
+  TPU, float32 elsewhere), keeping only the minimum of each `group` consecutive keys, so
+  no per-key top-k runs over the [Q, M] distances. The k + `extra_groups` groups with the
+  smallest minima hold the k nearest keys up to rounding. Exact stage: those groups' keys
+  get their distances from the differences, in float32. A query is certified when the
+  nearest group left out cannot hold a nearer key even at the bound of the selection's
+  rounding; the rest (near-ties, such as consecutive steps of a trajectory, under a coarse
+  matmul) go through a brute-force pass on the differences, `fallback_batch` at a time, so
+  the result is exact either way.
+
+  `num_keys` (may be traced): only the first `num_keys` rows are keys; the rest is padding.
+  Queries holding NaN get indices -1 and infinite distances under jit (eager calls raise),
+  so a NaN is never retrieved; so does any neighbour slot past the real keys.
+  """
+  dist, idx, _ = knn_with_stats(queries, keys, k, chunk, group, extra_groups, matmul,
+                                fallback_batch, num_keys)
+  return dist, idx
 
 
 def vinn_weights(distances: jax.Array) -> jax.Array:

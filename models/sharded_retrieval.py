@@ -57,7 +57,8 @@ def sharded_knn(queries: jax.Array, memory: ShardedKeys, k: int, chunk: int = 65
   local_k = min(k, per)
 
   def local(q, shard):
-    d, i = retrieval.knn(q, shard, local_k, chunk)
+    real_rows = jnp.clip(m - jax.lax.axis_index(axis) * per, 0, per)
+    d, i = retrieval.knn(q, shard, local_k, chunk, num_keys=real_rows)
     global_i = i + jax.lax.axis_index(axis) * per
     real = (i >= 0) & (global_i < m)
     d = jnp.where(real, d, jnp.inf)

@@ -25,6 +25,96 @@ def test_knn_equals_numpy_brute_force(m, chunk):
   np.testing.assert_allclose(np.asarray(d), d_ref, rtol=1e-5)
 
 
+def _assert_exact_top_k(queries, keys, d, i, k):
+  """Every returned neighbour is among the k nearest by float64 brute force (ties within
+  float32 resolution count either way), none twice, with its distance, ascending."""
+  q64, k64 = queries.astype(np.float64), keys.astype(np.float64)
+  true = np.sqrt(((q64[:, None] - k64[None]) ** 2).sum(-1))            # [Q, M]
+  kth = np.sort(true, axis=1)[:, k - 1]
+  got = np.take_along_axis(true, np.asarray(i), 1)
+  assert (np.asarray(i) >= 0).all()
+  assert (got <= kth[:, None] * (1 + 1e-6)).all(), np.argwhere(got > kth[:, None] * (1 + 1e-6))
+  assert all(len(set(row)) == k for row in np.asarray(i).tolist())
+  np.testing.assert_allclose(np.asarray(d), got, rtol=2e-6)
+  assert (np.diff(np.asarray(d), axis=1) >= 0).all()
+
+
+def _trajectory_memory(rng, steps=3000, dim=64, step=1e-3, offset=20.0):
+  """Keys [steps, dim]: one random walk of tiny steps, far from the origin, so that
+  neighbouring keys are near-ties; queries [64, dim] next to points of it."""
+  walk = offset + np.cumsum(step * rng.normal(size=(steps, dim)), axis=0)
+  near = walk[rng.integers(0, steps, 64)] + 0.5 * step * rng.normal(size=(64, dim))
+  return near.astype(np.float32), walk.astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def near_ties():
+  return _trajectory_memory(np.random.default_rng(7))
+
+
+@pytest.mark.parametrize("k", [1, 5])
+def test_knn_exact_on_near_ties_of_one_trajectory(near_ties, k):
+  """Consecutive steps of a trajectory: the float32 expansion |q|^2 - 2 q.k + |k|^2 far
+  from the origin cannot tell them apart, and the bf16 matmul (a TPU's default) even less;
+  the certificate sends the queries it cannot vouch for to the brute-force pass."""
+  queries, keys = near_ties
+  run = jax.jit(lambda q, x, matmul: retrieval.knn_with_stats(q, x, k, chunk=512, group=16,
+                                                              extra_groups=1, matmul=matmul),
+                static_argnums=2)
+  for matmul in ("f32", "bf16"):
+    d, i, uncertified = run(queries, keys, matmul)
+    _assert_exact_top_k(queries, keys, d, i, k)
+    if matmul == "bf16":
+      assert int(uncertified) > 0      # the brute-force pass did run
+
+
+def test_knn_certifies_gaussian_queries_without_the_brute_force_pass():
+  rng = np.random.default_rng(3)
+  keys = rng.normal(size=(4000, 64)).astype(np.float32)
+  queries = rng.normal(size=(128, 64)).astype(np.float32)
+  d, i, uncertified = jax.jit(lambda q, x: retrieval.knn_with_stats(q, x, 5, chunk=1024))(
+      queries, keys)
+  assert int(uncertified) == 0
+  _assert_exact_top_k(queries, keys, d, i, 5)
+
+
+def test_knn_ignores_rows_past_num_keys():
+  rng = np.random.default_rng(4)
+  keys = rng.normal(size=(300, 16)).astype(np.float32)
+  padded = np.concatenate([keys, np.zeros((40, 16), np.float32)])   # zeros would be nearest
+  queries = 0.01 * rng.normal(size=(20, 16)).astype(np.float32)
+  d, i = jax.jit(lambda q, x, n: retrieval.knn(q, x, 4, chunk=64, num_keys=n))(
+      queries, padded, 300)
+  _assert_exact_top_k(queries, keys, d, i, 4)
+  d, i = jax.jit(lambda q, x, n: retrieval.knn(q, x, 4, chunk=64, num_keys=n))(
+      queries, padded, 2)
+  assert (np.asarray(i)[:, 2:] == -1).all() and np.isinf(np.asarray(d)[:, 2:]).all()
+  _assert_exact_top_k(queries, keys[:2], np.asarray(d)[:, :2], np.asarray(i)[:, :2], 2)
+
+
+@pytest.mark.parametrize("matmul,unit", [("f32", 0.0), ("bf16", 2.0 ** -8)])
+def test_selection_matmul_within_the_rounding_bound_knn_assumes(matmul, unit):
+  """knn's certificate rests on this bound of the selection matmul's error, per element
+  (D + 2) u32 + 2 u_in + u_in^2 times sum |q_i k_i|; a matmul rounder than assumed (for
+  instance a backend's DEFAULT turning to TF32) fails it."""
+  rng = np.random.default_rng(5)
+  q = rng.normal(size=(64, 256)).astype(np.float32)
+  x = (3.0 + rng.normal(size=(500, 256))).astype(np.float32)
+  got = np.asarray(retrieval.distance_matmul(jnp.asarray(q), jnp.asarray(x), matmul),
+                   np.float64)
+  exact = q.astype(np.float64) @ x.astype(np.float64).T
+  scale = np.abs(q).astype(np.float64) @ np.abs(x).astype(np.float64).T
+  bound = ((256 + 2) * 2.0 ** -24 + 2 * unit + unit ** 2) * scale
+  assert (np.abs(got - exact) <= bound).all()
+  if matmul == "f32":   # and far inside it: float32 products, float32 sums
+    assert np.max(np.abs(got - exact) / scale) < 1e-5
+
+
+def test_knn_rejects_an_unknown_matmul():
+  with pytest.raises(ValueError, match="matmul"):
+    retrieval.knn(jnp.ones((2, 4)), jnp.ones((5, 4)), 1, matmul="fp8")
+
+
 def test_knn_under_vmap_over_databases():
   rng = np.random.default_rng(0)
   keys = rng.normal(size=(3, 200, 8)).astype(np.float32)
