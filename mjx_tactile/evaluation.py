@@ -94,7 +94,8 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
   p = successes / n
   centre = (p + z * z / (2 * n)) / (1 + z * z / n)
   half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-  return centre - half, centre + half
+  # the bounds contain p exactly (at 0 or n successes rounding leaves them 1e-19 off)
+  return min(centre - half, p), max(centre + half, p)
 
 
 def summarise(out: dict) -> dict:

@@ -18,7 +18,9 @@ def test_wilson_interval_matches_the_formula():
   c = (p + z * z / (2 * n)) / (1 + z * z / n)
   h = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
   np.testing.assert_allclose([lo, hi], [c - h, c + h])
-  assert evaluation.wilson_interval(0, 10)[0] == pytest.approx(0.0, abs=1e-12)
+  # at 0 or n successes the bounds hold the rate exactly (1000 episodes left 2e-19)
+  assert evaluation.wilson_interval(0, 1000)[0] == 0.0
+  assert evaluation.wilson_interval(1000, 1000)[1] == 1.0
 
 
 def test_conditions_of_one_scene_share_an_evaluator_group():

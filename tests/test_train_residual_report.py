@@ -66,3 +66,15 @@ def test_the_report_states_both_training_distributions(tmp_path):
           "either sign, soft wrist off. Demonstrations (the prior's memory): peg 20 mm, "
           "hole offset 3-10 mm in any direction, hole tilt 0 deg") in text
   assert "| residual_hybrid | unseen | peg 15 mm, misalign 10 deg | 87.5%" in text
+
+
+def test_condition_plot_takes_a_zero_rate_with_a_rounded_interval(tmp_path):
+  """A 0/1000 row as the H100 run of 2026-12-24 wrote it (lower bound 2e-19 above the
+  rate) broke the plot's error bars; the plot must draw it."""
+  rows = [{"variant": "prior", "split": "unseen", "condition": "misalign 10 deg",
+           "success_rate": 0.0, "ci95": [2.168404344971009e-19, 0.0038]},
+          {"variant": "residual_hybrid", "split": "unseen", "condition": "misalign 10 deg",
+           "success_rate": 0.309, "ci95": list(wilson_interval(309, 1000))}]
+  path = tmp_path / "conditions.png"
+  residual_report.plot_conditions(rows, str(path))
+  assert path.stat().st_size > 1000

@@ -104,7 +104,7 @@ def _plot(config, final: dict[str, dict], subtasks, path: str, curves: dict) -> 
     rate = np.array([100 * final[n][subtask]["rate"] for n in names])
     ci = np.array([[100 * final[n][subtask]["ci95"][0] for n in names],
                    [100 * final[n][subtask]["ci95"][1] for n in names]])
-    bars.bar(x, rate, width, yerr=[rate - ci[0], ci[1] - rate], capsize=3, label=subtask)
+    bars.bar(x, rate, width, yerr=np.clip([rate - ci[0], ci[1] - rate], 0.0, None), capsize=3, label=subtask)
     seeded = [(xi, seed[n][j]) for xi, n in zip(x, names) if n in seed]
     if seeded:
       bars.plot(*zip(*seeded), "k_", markersize=12, label="seed 003" if j == 0 else None)

@@ -58,7 +58,7 @@ def plot_conditions(results: list, path: str) -> None:
     lo = np.array([rows[c]["ci95"][0] if c in rows else np.nan for c in conditions])
     hi = np.array([rows[c]["ci95"][1] if c in rows else np.nan for c in conditions])
     x = np.arange(len(conditions)) + (i - (len(variants) - 1) / 2) * width
-    ax.bar(x, rate, width, yerr=[rate - lo, hi - rate], capsize=3, label=v)
+    ax.bar(x, rate, width, yerr=np.clip([rate - lo, hi - rate], 0.0, None), capsize=3, label=v)
   ax.set_xticks(np.arange(len(conditions)), conditions, fontsize=8)
   ax.set(ylabel="success rate (95% CI)", ylim=(0, 1.05))
   ax.legend(fontsize=8)
