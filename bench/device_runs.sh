@@ -44,8 +44,10 @@ case "$1" in
       | grep -v Warning | tee "$OUT/retrieval.txt" ;;
   knn)        # issue 58: exact knn beside its own distance matmul at 1M x 256 x 4096, k = 1
               # and 5, Gaussian and trajectory (near-tie) memories, recall against float64
-    timeout 400 python3 -m bench.retrieval --keys 100000 1000000 --k 1 5 --no-faiss \
-      --encoder-steps 0 2>&1 | grep -v Warning | tee "$OUT/knn.txt" ;;
+    # (selection pallas: the fused kernel of models/knn_kernel.py)
+    timeout ${KNN_TIMEOUT:-400} python3 -m bench.retrieval --keys ${KNN_KEYS:-100000 1000000} \
+      --k 1 5 --selection xla pallas --no-faiss --encoder-steps 0 2>&1 | grep -v Warning \
+      | tee "$OUT/knn.txt" ;;
   residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant)
     # issue 5, cut to fit one 10-minute call each (H100 times of 2026-12-15):
     #   residual        prior + hybrid residual, seen 20 mm / unseen 25 mm        (458 s)

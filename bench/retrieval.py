@@ -41,19 +41,24 @@ def _best_of(fn, repeats=3):
   return best
 
 
-def bench_jax(keys: np.ndarray, queries: np.ndarray, chunk: int, k: int):
-  """knn's seconds and its distance matmul's (the same precision, the [Q, M] output
-  written), the result and how many queries took the brute-force pass."""
+def bench_jax(keys: np.ndarray, queries: np.ndarray, chunk: int, k: int, selection: str,
+              group: int):
+  """knn's seconds, those of its selection and exact stages alone (no brute-force pass)
+  and of its distance matmul (the same precision, the [Q, M] output written), the result
+  and how many queries took the brute-force pass."""
   k_dev, q_dev = jax.device_put(keys), jax.device_put(queries)
-  f = jax.jit(lambda q, x: retrieval.knn_with_stats(q, x, k, chunk=chunk))
+  opts = dict(chunk=chunk, selection=selection, group=group)
+  f = jax.jit(lambda q, x: retrieval.knn_with_stats(q, x, k, **opts))
+  fast = jax.jit(lambda q, x: retrieval.knn_with_stats(q, x, k, brute_force=False, **opts))
   mm = jax.jit(retrieval.distance_matmul)
-  for _ in range(2):
-    jax.block_until_ready(f(q_dev, k_dev))
-    jax.block_until_ready(mm(q_dev, k_dev))
+  for fn in (f, fast, mm):
+    for _ in range(2):
+      jax.block_until_ready(fn(q_dev, k_dev))
   seconds = _best_of(lambda: jax.block_until_ready(f(q_dev, k_dev)))
+  fast_seconds = _best_of(lambda: jax.block_until_ready(fast(q_dev, k_dev)))
   matmul_seconds = _best_of(lambda: jax.block_until_ready(mm(q_dev, k_dev)))
   d, idx, uncertified = f(q_dev, k_dev)
-  return seconds, matmul_seconds, np.asarray(idx), int(uncertified)
+  return seconds, fast_seconds, matmul_seconds, np.asarray(idx), int(uncertified)
 
 
 def recall_float64(queries: np.ndarray, keys: np.ndarray, idx: np.ndarray, block: int = 32
@@ -152,6 +157,8 @@ def main(argv=None):
   parser.add_argument("--data", nargs="+", default=["gaussian", "trajectory"],
                       choices=["gaussian", "trajectory"])
   parser.add_argument("--chunk", type=int, default=None, help="knn's default if not given")
+  parser.add_argument("--selection", nargs="+", default=["xla"], choices=["xla", "pallas"])
+  parser.add_argument("--group", type=int, default=32)
   parser.add_argument("--recall-queries", type=int, default=256,
                       help="queries checked against float64 brute force")
   parser.add_argument("--no-faiss", action="store_true")
@@ -164,16 +171,23 @@ def main(argv=None):
     for m in args.keys:
       keys, queries = memory(kind, m, args.dim, args.queries, rng)
       flops = 2.0 * args.queries * m * args.dim
-      for k in args.k:
-        seconds, matmul_seconds, idx, uncertified = bench_jax(keys, queries, args.chunk, k)
+      for k, selection in [(k, s) for k in args.k for s in args.selection]:
+        try:
+          seconds, fast_seconds, matmul_seconds, idx, uncertified = bench_jax(
+              keys, queries, args.chunk, k, selection, args.group)
+        except Exception as e:   # a kernel that does not lower here is a result to print
+          print(f"{kind} M={m:>9,} k={k} selection {selection}: failed: "
+                f"{type(e).__name__}: {str(e)[:400]}", flush=True)
+          continue
         check = min(args.recall_queries, len(queries))
         recall = recall_float64(queries[:check], keys, idx[:check])
-        line = (f"{kind} M={m:>9,} k={k}: knn {1e3 * seconds:.2f} ms "
+        line = (f"{kind} M={m:>9,} k={k} selection {selection}: knn {1e3 * seconds:.2f} ms "
                 f"({args.queries / seconds:,.0f} q/s, {flops / seconds / 1e12:.1f} TFLOP/s) | "
                 f"its distance matmul {1e3 * matmul_seconds:.2f} ms "
                 f"({flops / matmul_seconds / 1e12:.1f} TFLOP/s) | knn / matmul "
                 f"{seconds / matmul_seconds:.2f}x | recall@{k} {recall:.3f} vs float64 "
-                f"({check} queries) | brute-force pass {uncertified}/{args.queries}")
+                f"({check} queries) | brute-force pass {uncertified}/{args.queries} | "
+                f"without it {1e3 * fast_seconds:.2f} ms ({fast_seconds / matmul_seconds:.2f}x)")
         if k == 1 and kind == "gaussian" and not args.no_faiss:
           peers = bench_faiss(keys, queries, idx[:, 0])
           if peers is None:

@@ -12,6 +12,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from models import knn_kernel
+
 
 def _is_concrete(x) -> bool:
   return not isinstance(x, jax.core.Tracer)
@@ -86,6 +88,21 @@ def _dot_keys(q: jax.Array, block: jax.Array, matmul: str) -> jax.Array:
   return jnp.dot(q, block.T, precision=precision)
 
 
+def _pallas_group_minima(q_centred, q_sq, keys, key_sq, group: int, block_q: int = 64,
+                         block_d: int = 32) -> jax.Array:
+  """[Q, M / G] `knn_kernel.group_minima` on inputs padded to its blocks (padding queries
+  dropped, padding features zero, padding keys at infinity)."""
+  num_queries, dim = q_centred.shape
+  pad_q, pad_d = (-num_queries) % block_q, (-dim) % block_d
+  pad_k = (-keys.shape[0]) % group
+  minima = knn_kernel.group_minima(
+      jnp.pad(q_centred, ((0, pad_q), (0, pad_d))), jnp.pad(q_sq, (0, pad_q)),
+      jnp.pad(keys, ((0, pad_k), (0, pad_d))),
+      jnp.pad(key_sq, (0, pad_k), constant_values=jnp.inf), group, block_q, block_d,
+      interpret=jax.default_backend() != "gpu")
+  return minima[:num_queries]
+
+
 def distance_matmul(queries: jax.Array, keys: jax.Array, matmul: str = "auto") -> jax.Array:
   """[Q, M] queries @ keys.T in the precision `knn` selects with: the matmul that `knn`'s
   time is measured against (bench.retrieval)."""
@@ -114,18 +131,25 @@ def _exact_topk(queries: jax.Array, keys: jax.Array, valid: jax.Array, k: int, b
 
 def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | None = None,
                    group: int = 32, extra_groups: int | None = None, matmul: str = "auto",
-                   fallback_batch: int = 32, num_keys: jax.Array | int | None = None
+                   fallback_batch: int = 32, num_keys: jax.Array | int | None = None,
+                   selection: str = "xla", brute_force: bool = True
                    ) -> tuple[jax.Array, jax.Array, jax.Array]:
   """`knn`, and how many queries [] its rounding bound could not certify (those took the
-  brute-force path). See `knn` for the arguments."""
+  brute-force path). See `knn` for the arguments. `brute_force=False` skips that path, so
+  the uncertified queries' neighbours may be inexact: for timing the two stages apart."""
   _check_database(keys)
   _check_queries(queries, keys, k)
+  queries, keys = jnp.asarray(queries), jnp.asarray(keys)
   if matmul == "auto":
     matmul = selection_matmul()
   if matmul not in _INPUT_ROUNDING:
     raise ValueError(f"matmul must be 'auto' or one of {tuple(_INPUT_ROUNDING)}, got {matmul!r}")
   if group < 1:
     raise ValueError(f"group must be >= 1, got {group}")
+  if selection not in ("xla", "pallas"):
+    raise ValueError(f"selection must be 'xla' or 'pallas', got {selection!r}")
+  if selection == "pallas":   # the kernel's dot is TF32 (exact float32 when interpreted)
+    matmul = "tf32"
   m, dim = keys.shape
   valid = m if num_keys is None else num_keys
   real = jnp.arange(m) < valid                                       # [M]
@@ -133,7 +157,7 @@ def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | Non
   center = jnp.sum(jnp.where(real[:, None], keys, 0.0), 0) / jnp.maximum(valid, 1)
   centred = jnp.where(real[:, None], keys - center, 0.0)
   q_centred = queries - center
-  group = min(group, m)
+  group = min(group, m) if selection == "xla" else group
   if chunk is None:   # measured: a CPU's caches favour small blocks, a GPU's launches large
     chunk = 8192 if jax.default_backend() == "cpu" else 65536
   chunk = max(group, min(chunk, -(-m // group) * group) // group * group)
@@ -162,8 +186,14 @@ def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | Non
     merged_g = jnp.concatenate([best_g, jnp.broadcast_to(ids, minima.shape)], 1)
     return (-neg, jnp.take_along_axis(merged_g, pick, 1)), None
 
-  init = (jnp.full((num_queries, kept), jnp.inf), jnp.full((num_queries, kept), -1, jnp.int32))
-  (best, best_g), _ = jax.lax.scan(body, init, jnp.arange(padded.shape[0] // chunk))
+  if selection == "pallas":
+    minima = _pallas_group_minima(q_centred, q_sq[:, 0], padded, key_sq, group)
+    neg, best_g = jax.lax.top_k(-minima, kept)                       # [Q, kept]
+    best = -neg
+  else:
+    init = (jnp.full((num_queries, kept), jnp.inf),
+            jnp.full((num_queries, kept), -1, jnp.int32))
+    (best, best_g), _ = jax.lax.scan(body, init, jnp.arange(padded.shape[0] // chunk))
 
   # exact squared distances of every key in the selected groups, from the raw inputs
   cand = (best_g[:, :selected, None] * group + jnp.arange(group)).reshape(num_queries, -1)
@@ -173,11 +203,15 @@ def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | Non
   neg, pick = jax.lax.top_k(-cand_sq, k)
   exact_sq, idx = -neg, jnp.take_along_axis(cand, pick, 1)
 
-  # Certificate: the expansion's error is at most `bound` (|q| + max |k|)^2, so a key of a
-  # group left out lies at >= (its group's computed minimum) - that; if this exceeds the
-  # k-th exact distance (itself rounded by at most (D + 2) u), no key left out is nearer.
+  # Certificate. With r = |q - c| and R = max |k - c| (c the centre), the expansion's error
+  # is at most bound (r + R)^2: the dot's 2 u_in + u_in^2 + D u of r R, doubled, is at most
+  # (u_in + ...) (r + R)^2 / 2 since 2 r R <= (r + R)^2 / 2; the two norms' D u (r^2 + R^2);
+  # the two sums' 2 u and the centring's 2 u of (r + R)^2 (u: float32's unit roundoff). So
+  # a key of a group left out lies at least (its group's computed minimum) - slack away; if
+  # that exceeds the k-th exact distance (rounded by at most (D + 2) u), none is nearer.
   u_in = _INPUT_ROUNDING[matmul]
-  bound = 4.0 * u_in + (4 * dim + 24) * _F32_UNIT
+  # (2.2 D, not 1.6 D: a tensor core may truncate its float32 sums, doubling their u)
+  bound = 1.01 * (u_in + u_in ** 2 + (2.2 * dim + 5) * _F32_UNIT)
   radius = jnp.sqrt(jnp.max(jnp.where(real, jnp.sum(centred * centred, 1), 0.0)))
   q_radius = jnp.sqrt(q_sq[:, 0])
   slack = bound * (q_radius + radius) ** 2
@@ -189,7 +223,7 @@ def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | Non
   def uncertified(state):
     return jnp.any(state[2])
 
-  def brute_force(state):
+  def brute_force_pass(state):
     d_sq, ids, todo = state
     rows_f = jnp.nonzero(todo, size=fallback_batch, fill_value=0)[0]          # [F]
     take = todo[rows_f]
@@ -199,7 +233,9 @@ def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | Non
     ids = ids.at[rows_f].set(jnp.where(take[:, None], f_ids, ids[rows_f]))
     return d_sq, ids, todo.at[rows_f].set(False)
 
-  exact_sq, idx, _ = jax.lax.while_loop(uncertified, brute_force, (exact_sq, idx, pending))
+  if brute_force:
+    exact_sq, idx, _ = jax.lax.while_loop(uncertified, brute_force_pass,
+                                          (exact_sq, idx, pending))
   dist = jnp.sqrt(exact_sq)
   keep = finite[:, None] & jnp.isfinite(dist)
   return (jnp.where(finite[:, None], dist, jnp.inf), jnp.where(keep, idx, -1),
@@ -208,7 +244,8 @@ def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | Non
 
 def knn(queries: jax.Array, keys: jax.Array, k: int, chunk: int | None = None, group: int = 32,
         extra_groups: int | None = None, matmul: str = "auto", fallback_batch: int = 32,
-        num_keys: jax.Array | int | None = None) -> tuple[jax.Array, jax.Array]:
+        num_keys: jax.Array | int | None = None, selection: str = "xla"
+        ) -> tuple[jax.Array, jax.Array]:
   """Exact L2 top-k: distances [Q, K] ascending and indices [Q, K] into `keys` [M, D].
 
   Two stages. Selection: one matmul pass over the keys, `chunk` at a time (default 8192
@@ -223,12 +260,16 @@ def knn(queries: jax.Array, keys: jax.Array, k: int, chunk: int | None = None, g
   matmul) go through a brute-force pass on the differences, `fallback_batch` at a time, so
   the result is exact either way.
 
+  `selection="pallas"` computes the group minima in one GPU kernel (`models.knn_kernel`,
+  TF32; `group` a power of two >= 16) that never writes the [Q, M] distances; elsewhere it
+  runs interpreted, for tests.
+
   `num_keys` (may be traced): only the first `num_keys` rows are keys; the rest is padding.
   Queries holding NaN get indices -1 and infinite distances under jit (eager calls raise),
   so a NaN is never retrieved; so does any neighbour slot past the real keys.
   """
   dist, idx, _ = knn_with_stats(queries, keys, k, chunk, group, extra_groups, matmul,
-                                fallback_batch, num_keys)
+                                fallback_batch, num_keys, selection)
   return dist, idx
 
 

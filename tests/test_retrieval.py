@@ -58,7 +58,7 @@ def test_knn_exact_on_near_ties_of_one_trajectory(near_ties, k):
   from the origin cannot tell them apart, and the bf16 matmul (a TPU's default) even less;
   the certificate sends the queries it cannot vouch for to the brute-force pass."""
   queries, keys = near_ties
-  run = jax.jit(lambda q, x, matmul: retrieval.knn_with_stats(q, x, k, chunk=512, group=16,
+  run = jax.jit(lambda q, x, matmul: retrieval.knn_with_stats(q, x, k, chunk=512, group=4,
                                                               extra_groups=1, matmul=matmul),
                 static_argnums=2)
   for matmul in ("f32", "bf16"):
@@ -66,6 +66,19 @@ def test_knn_exact_on_near_ties_of_one_trajectory(near_ties, k):
     _assert_exact_top_k(queries, keys, d, i, k)
     if matmul == "bf16":
       assert int(uncertified) > 0      # the brute-force pass did run
+
+
+@pytest.mark.parametrize("k", [1, 5])
+def test_knn_with_the_fused_selection_kernel_interpreted(near_ties, k):
+  """selection="pallas": the GPU kernel's group minima (interpreted here, on the CPU), on
+  Gaussian keys with sizes off its blocks and on the near-tie trajectory."""
+  rng = np.random.default_rng(11)
+  gaussian = (rng.normal(size=(37, 40)).astype(np.float32),
+              rng.normal(size=(1000, 40)).astype(np.float32))
+  run = jax.jit(lambda q, x: retrieval.knn_with_stats(q, x, k, group=16, selection="pallas"))
+  for queries, keys in (gaussian, (near_ties[0][:32], near_ties[1][:1024])):
+    d, i, _ = run(queries, keys)
+    _assert_exact_top_k(queries, keys, d, i, k)
 
 
 def test_knn_certifies_gaussian_queries_without_the_brute_force_pass():
@@ -110,9 +123,11 @@ def test_selection_matmul_within_the_rounding_bound_knn_assumes(matmul, unit):
     assert np.max(np.abs(got - exact) / scale) < 1e-5
 
 
-def test_knn_rejects_an_unknown_matmul():
+def test_knn_rejects_an_unknown_matmul_or_selection():
   with pytest.raises(ValueError, match="matmul"):
     retrieval.knn(jnp.ones((2, 4)), jnp.ones((5, 4)), 1, matmul="fp8")
+  with pytest.raises(ValueError, match="selection"):
+    retrieval.knn(jnp.ones((2, 4)), jnp.ones((5, 4)), 1, selection="faiss")
 
 
 def test_knn_under_vmap_over_databases():
