@@ -88,19 +88,20 @@ def _dot_keys(q: jax.Array, block: jax.Array, matmul: str) -> jax.Array:
   return jnp.dot(q, block.T, precision=precision)
 
 
-def _pallas_group_minima(q_centred, q_sq, keys, key_sq, group: int, block_q: int = 64,
-                         block_d: int = 32) -> jax.Array:
+def _pallas_group_minima(q_centred, q_sq, keys, key_sq, group: int, block_q: int = 128,
+                         block_k: int = 128, block_d: int = 32) -> jax.Array:
   """[Q, M / G] `knn_kernel.group_minima` on inputs padded to its blocks (padding queries
   dropped, padding features zero, padding keys at infinity)."""
   num_queries, dim = q_centred.shape
+  block_k = max(block_k, group)
   pad_q, pad_d = (-num_queries) % block_q, (-dim) % block_d
-  pad_k = (-keys.shape[0]) % group
+  pad_k = (-keys.shape[0]) % block_k
   minima = knn_kernel.group_minima(
       jnp.pad(q_centred, ((0, pad_q), (0, pad_d))), jnp.pad(q_sq, (0, pad_q)),
       jnp.pad(keys, ((0, pad_k), (0, pad_d))),
-      jnp.pad(key_sq, (0, pad_k), constant_values=jnp.inf), group, block_q, block_d,
+      jnp.pad(key_sq, (0, pad_k), constant_values=jnp.inf), group, block_q, block_k, block_d,
       interpret=jax.default_backend() != "gpu")
-  return minima[:num_queries]
+  return minima[:num_queries, :keys.shape[0] // group]
 
 
 def distance_matmul(queries: jax.Array, keys: jax.Array, matmul: str = "auto") -> jax.Array:
