@@ -228,3 +228,19 @@ def test_bad_input_is_refused():
   assert np.all(np.asarray(i[0]) >= 0)
   with pytest.raises(ValueError, match="actions must be"):
     retrieval_prior.RetrievalPrior.create({"x": keys, "action": jnp.ones((9, 2))}, ("x",))
+
+
+def test_fused_selection_kernel_lowers_to_triton_for_a_gpu():
+  """The kernel runs interpreted in these tests; this lowers it for CUDA (Triton IR, on
+  the CPU) at the benchmark's sizes, so an op Triton cannot take fails here, not first on a
+  GPU."""
+  from jax import export
+  from models import knn_kernel
+  shapes = [jax.ShapeDtypeStruct(s, jnp.float32)
+            for s in ((4096, 256), (4096,), (1 << 20, 256), (1 << 20,))]
+  lowered = export.export(
+      jax.jit(lambda q, qs, x, xs: knn_kernel.group_minima(q, qs, x, xs, 32)),
+      platforms=["cuda"],
+      disabled_checks=[export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")],
+  )(*shapes)
+  assert "__gpu$xla.gpu.triton" in lowered.mlir_module()
