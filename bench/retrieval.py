@@ -158,7 +158,7 @@ def main(argv=None):
                       choices=["gaussian", "trajectory"])
   parser.add_argument("--chunk", type=int, default=None, help="knn's default if not given")
   parser.add_argument("--selection", nargs="+", default=["xla"], choices=["xla", "pallas"])
-  parser.add_argument("--group", type=int, default=32)
+  parser.add_argument("--group", type=int, default=None, help="knn's default if not given")
   parser.add_argument("--recall-queries", type=int, default=256,
                       help="queries checked against float64 brute force")
   parser.add_argument("--no-faiss", action="store_true")

@@ -131,7 +131,7 @@ def _exact_topk(queries: jax.Array, keys: jax.Array, valid: jax.Array, k: int, b
 
 
 def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | None = None,
-                   group: int = 32, extra_groups: int | None = None, matmul: str = "auto",
+                   group: int | None = None, extra_groups: int | None = None, matmul: str = "auto",
                    fallback_batch: int = 32, num_keys: jax.Array | int | None = None,
                    selection: str = "xla", brute_force: bool = True
                    ) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -145,6 +145,9 @@ def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | Non
     matmul = selection_matmul()
   if matmul not in _INPUT_ROUNDING:
     raise ValueError(f"matmul must be 'auto' or one of {tuple(_INPUT_ROUNDING)}, got {matmul!r}")
+  cpu = jax.default_backend() == "cpu"
+  if group is None:   # measured: a CPU pays for the re-ranked keys, a GPU for the top-k
+    group = 8 if cpu else 32
   if group < 1:
     raise ValueError(f"group must be >= 1, got {group}")
   if selection not in ("xla", "pallas"):
@@ -155,12 +158,16 @@ def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | Non
   valid = m if num_keys is None else num_keys
   real = jnp.arange(m) < valid                                       # [M]
   # distances do not change under a shift; centring shrinks the rounding of the expansion
-  center = jnp.sum(jnp.where(real[:, None], keys, 0.0), 0) / jnp.maximum(valid, 1)
-  centred = jnp.where(real[:, None], keys - center, 0.0)
+  if num_keys is None:
+    center = jnp.mean(keys, axis=0)
+    centred = keys - center
+  else:
+    center = jnp.sum(jnp.where(real[:, None], keys, 0.0), 0) / jnp.maximum(valid, 1)
+    centred = jnp.where(real[:, None], keys - center, 0.0)
   q_centred = queries - center
   group = min(group, m) if selection == "xla" else group
   if chunk is None:   # measured: a CPU's caches favour small blocks, a GPU's launches large
-    chunk = 8192 if jax.default_backend() == "cpu" else 65536
+    chunk = 8192 if cpu else 65536
   chunk = max(group, min(chunk, -(-m // group) * group) // group * group)
   padded = jnp.pad(centred, ((0, (-m) % chunk), (0, 0)))
   key_sq = jnp.sum(padded * padded, axis=1)
@@ -243,14 +250,15 @@ def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | Non
           jnp.sum(pending))
 
 
-def knn(queries: jax.Array, keys: jax.Array, k: int, chunk: int | None = None, group: int = 32,
+def knn(queries: jax.Array, keys: jax.Array, k: int, chunk: int | None = None,
+        group: int | None = None,
         extra_groups: int | None = None, matmul: str = "auto", fallback_batch: int = 32,
         num_keys: jax.Array | int | None = None, selection: str = "xla"
         ) -> tuple[jax.Array, jax.Array]:
   """Exact L2 top-k: distances [Q, K] ascending and indices [Q, K] into `keys` [M, D].
 
   Two stages. Selection: one matmul pass over the keys, `chunk` at a time (default 8192
-  on a CPU, 65536 elsewhere), in the fastest
+  on a CPU, 65536 elsewhere; `group` 8 on a CPU, 32 elsewhere), in the fastest
   precision whose rounding can be bounded (`matmul`: "auto" is TF32 on a GPU, bf16 on a
   TPU, float32 elsewhere), keeping only the minimum of each `group` consecutive keys, so
   no per-key top-k runs over the [Q, M] distances. The k + `extra_groups` groups with the
