@@ -61,6 +61,22 @@ def bench_jax(keys: np.ndarray, queries: np.ndarray, chunk: int, k: int, selecti
   return seconds, fast_seconds, matmul_seconds, np.asarray(idx), int(uncertified)
 
 
+def bench_kernel(keys: np.ndarray, queries: np.ndarray, group: int, config: str) -> float:
+  """Seconds of `knn_kernel.group_minima` alone at `config` "BQxBKxBD:warps" (the fused
+  selection kernel's tile; a GPU's Triton only)."""
+  from models import knn_kernel
+  tile, warps = config.split(":")
+  block_q, block_k, block_d = (int(v) for v in tile.split("x"))
+  q = jax.device_put(queries[: len(queries) // block_q * block_q])
+  x = jax.device_put(keys[: len(keys) // block_k * block_k])
+  q_sq, x_sq = jnp.sum(q * q, 1), jnp.sum(x * x, 1)
+  f = jax.jit(lambda a, b, c, d: knn_kernel.group_minima(
+      a, b, c, d, group, block_q, block_k, block_d, num_warps=int(warps)))
+  for _ in range(2):
+    jax.block_until_ready(f(q, q_sq, x, x_sq))
+  return _best_of(lambda: jax.block_until_ready(f(q, q_sq, x, x_sq)))
+
+
 def recall_float64(queries: np.ndarray, keys: np.ndarray, idx: np.ndarray, block: int = 32
                    ) -> float:
   """Fraction of the returned neighbours [Q, k] that are among each query's k nearest by
@@ -159,6 +175,9 @@ def main(argv=None):
   parser.add_argument("--chunk", type=int, default=None, help="knn's default if not given")
   parser.add_argument("--selection", nargs="+", default=["xla"], choices=["xla", "pallas"])
   parser.add_argument("--group", type=int, default=None, help="knn's default if not given")
+  parser.add_argument("--kernel-configs", nargs="*", default=[],
+                      help="time the fused selection kernel alone at these tiles, "
+                           "BQxBKxBD:warps (e.g. 128x128x32:8), beside the matmul")
   parser.add_argument("--recall-queries", type=int, default=256,
                       help="queries checked against float64 brute force")
   parser.add_argument("--no-faiss", action="store_true")
@@ -197,6 +216,15 @@ def main(argv=None):
             line += (f" | faiss IndexFlatL2 {flat_qps:,.0f} q/s | faiss HNSW {hnsw_qps:,.0f} "
                      f"q/s, recall@1 {recall_h:.3f}, build {build:.0f} s")
         print(line, flush=True)
+      for config in args.kernel_configs:
+        try:
+          kernel_seconds = bench_kernel(keys, queries, args.group or 32, config)
+          print(f"{kind} M={m:>9,} fused selection kernel {config}: "
+                f"{1e3 * kernel_seconds:.2f} ms ({flops / kernel_seconds / 1e12:.1f} TFLOP/s)",
+                flush=True)
+        except Exception as e:
+          print(f"{kind} M={m:>9,} fused selection kernel {config}: failed: "
+                f"{type(e).__name__}: {str(e)[:400]}", flush=True)
   if args.encoder_steps:
     print(f"masked trajectory encoder (seed 001 size, batch 128): "
           f"{bench_encoder(steps=args.encoder_steps):.1f} train steps/s")
