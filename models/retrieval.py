@@ -130,19 +130,11 @@ def _exact_topk(queries: jax.Array, keys: jax.Array, valid: jax.Array, k: int, b
   return _chunked_topk(sq_dist, queries.shape[0], padded.shape[0], k, block)
 
 
-def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | None = None,
-                   group: int | None = None, extra_groups: int | None = None, matmul: str = "auto",
-                   fallback_batch: int = 32, num_keys: jax.Array | int | None = None,
-                   selection: str = "xla", brute_force: bool = True
-                   ) -> tuple[jax.Array, jax.Array, jax.Array]:
-  """`knn`, and how many queries [] its rounding bound could not certify (those took the
-  brute-force path). See `knn` for the arguments. `brute_force=False` skips that path, so
-  the uncertified queries' neighbours may be inexact: for timing the two stages apart."""
-  _check_database(keys)
-  _check_queries(queries, keys, k)
-  queries, keys = jnp.asarray(queries), jnp.asarray(keys)
-  if matmul == "auto":
-    matmul = selection_matmul()
+def _select_certified(queries, keys, k, chunk, group, extra_groups, matmul, num_keys,
+                      selection):
+  """The selection and exact stages of `knn`: squared distances [Q, k] and indices
+  [Q, k], which queries [Q] the rounding bound could not certify, which are finite [Q],
+  and the number of real keys."""
   if matmul not in _INPUT_ROUNDING:
     raise ValueError(f"matmul must be 'auto' or one of {tuple(_INPUT_ROUNDING)}, got {matmul!r}")
   cpu = jax.default_backend() == "cpu"
@@ -228,22 +220,53 @@ def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | Non
   finite = jnp.all(jnp.isfinite(queries), axis=1)
   pending = finite & ~(left_out - slack >= kth)
 
+  return exact_sq, idx, pending, finite, valid
+
+
+def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | None = None,
+                   group: int | None = None, extra_groups: int | None = None,
+                   matmul: str = "auto", fallback_batch: int = 32,
+                   num_keys: jax.Array | int | None = None, selection: str = "xla",
+                   brute_force: bool = True) -> tuple[jax.Array, jax.Array, jax.Array]:
+  """`knn`, and how many queries [] its rounding bound could not certify (those took the
+  second pass). See `knn` for the arguments. `brute_force=False` skips that pass, so the
+  uncertified queries' neighbours may be inexact: for timing the stages apart."""
+  _check_database(keys)
+  _check_queries(queries, keys, k)
+  queries, keys = jnp.asarray(queries), jnp.asarray(keys)
+  if matmul == "auto":
+    matmul = selection_matmul()
+  exact_sq, idx, pending, finite, valid = _select_certified(
+      queries, keys, k, chunk, group, extra_groups, matmul, num_keys, selection)
+  block = max(256, 2 ** 25 // (fallback_batch * keys.shape[1]))
+
   def uncertified(state):
     return jnp.any(state[2])
 
-  def brute_force_pass(state):
+  def second_pass(state):
+    """Up to `fallback_batch` uncertified queries: the selection again in float32 (one
+    matmul, the bound ~30x tighter than TF32's), then brute force on the differences for
+    any it still cannot certify."""
     d_sq, ids, todo = state
     rows_f = jnp.nonzero(todo, size=fallback_batch, fill_value=0)[0]          # [F]
     take = todo[rows_f]
-    f_sq, f_ids = _exact_topk(queries[rows_f], keys, valid, k, max(256, 2 ** 25 // (
-        fallback_batch * dim)))
+    q_f = queries[rows_f]
+    if matmul == "f32" and selection == "xla":   # the first pass was this one already
+      f_sq, f_ids = _exact_topk(q_f, keys, valid, k, block)
+    else:
+      f_sq, f_ids, still, _, _ = _select_certified(q_f, keys, k, chunk, group, extra_groups,
+                                                   "f32", num_keys, "xla")
+      b_sq, b_ids = jax.lax.cond(jnp.any(still & take),
+                                 lambda: _exact_topk(q_f, keys, valid, k, block),
+                                 lambda: (f_sq, f_ids))
+      f_sq = jnp.where(still[:, None], b_sq, f_sq)
+      f_ids = jnp.where(still[:, None], b_ids, f_ids)
     d_sq = d_sq.at[rows_f].set(jnp.where(take[:, None], f_sq, d_sq[rows_f]))
     ids = ids.at[rows_f].set(jnp.where(take[:, None], f_ids, ids[rows_f]))
     return d_sq, ids, todo.at[rows_f].set(False)
 
   if brute_force:
-    exact_sq, idx, _ = jax.lax.while_loop(uncertified, brute_force_pass,
-                                          (exact_sq, idx, pending))
+    exact_sq, idx, _ = jax.lax.while_loop(uncertified, second_pass, (exact_sq, idx, pending))
   dist = jnp.sqrt(exact_sq)
   keep = finite[:, None] & jnp.isfinite(dist)
   return (jnp.where(finite[:, None], dist, jnp.inf), jnp.where(keep, idx, -1),

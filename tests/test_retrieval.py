@@ -81,6 +81,22 @@ def test_knn_with_the_fused_selection_kernel_interpreted(near_ties, k):
     _assert_exact_top_k(queries, keys, d, i, k)
 
 
+@pytest.mark.parametrize("matmul", ["f32", "bf16"])
+def test_knn_exact_ties_across_groups_reach_the_brute_force_pass(matmul):
+  """Each query's nearest key appears twice, in groups far apart, and one group is kept:
+  no bound can certify the tie, in the first pass or the float32 one, so the answer comes
+  from the brute force on the differences."""
+  rng = np.random.default_rng(9)
+  keys = rng.normal(size=(512, 16)).astype(np.float32)
+  keys[400:410] = keys[:10]                      # groups 0-1 and 100-102 of 4 keys
+  queries = keys[:10] + 1e-3 * rng.normal(size=(10, 16)).astype(np.float32)
+  d, i, uncertified = jax.jit(lambda q, x: retrieval.knn_with_stats(
+      q, x, 1, group=4, extra_groups=0, matmul=matmul))(queries, keys)
+  assert int(uncertified) == 10
+  _assert_exact_top_k(queries, keys, d, i, 1)
+  assert set(np.asarray(i)[:, 0] % 400) == set(range(10))
+
+
 def test_knn_certifies_gaussian_queries_without_the_brute_force_pass():
   rng = np.random.default_rng(3)
   keys = rng.normal(size=(4000, 64)).astype(np.float32)
