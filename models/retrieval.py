@@ -289,8 +289,9 @@ def knn(queries: jax.Array, keys: jax.Array, k: int, chunk: int | None = None,
   get their distances from the differences, in float32. A query is certified when the
   nearest group left out cannot hold a nearer key even at the bound of the selection's
   rounding; the rest (near-ties, such as consecutive steps of a trajectory, under a coarse
-  matmul) go through a brute-force pass on the differences, `fallback_batch` at a time, so
-  the result is exact either way.
+  matmul) go through a second pass, `fallback_batch` at a time: the selection in float32,
+  then brute force on the differences for what that cannot certify either, so the result
+  is exact either way.
 
   `selection="pallas"` computes the group minima in one GPU kernel (`models.knn_kernel`,
   TF32; `group` a power of two >= 16) that never writes the [Q, M] distances; elsewhere it

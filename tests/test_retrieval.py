@@ -251,6 +251,7 @@ def test_fused_selection_kernel_lowers_to_triton_for_a_gpu():
   the CPU) at the benchmark's sizes, so an op Triton cannot take fails here, not first on a
   GPU."""
   from jax import export
+
   from models import knn_kernel
   shapes = [jax.ShapeDtypeStruct(s, jnp.float32)
             for s in ((4096, 256), (4096,), (1 << 20, 256), (1 << 20,))]
