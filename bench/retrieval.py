@@ -43,9 +43,9 @@ def _best_of(fn, repeats=3):
 
 def bench_jax(keys: np.ndarray, queries: np.ndarray, chunk: int, k: int, selection: str,
               group: int):
-  """knn's seconds, those of its selection and exact stages alone (no brute-force pass)
+  """knn's seconds, those of its selection and exact stages alone (no second pass)
   and of its distance matmul (the same precision, the [Q, M] output written), the result
-  and how many queries took the brute-force pass."""
+  and how many queries took the second pass (float32, then brute force)."""
   k_dev, q_dev = jax.device_put(keys), jax.device_put(queries)
   opts = dict(chunk=chunk, selection=selection, group=group)
   f = jax.jit(lambda q, x: retrieval.knn_with_stats(q, x, k, **opts))
@@ -205,7 +205,7 @@ def main(argv=None):
                 f"its distance matmul {1e3 * matmul_seconds:.2f} ms "
                 f"({flops / matmul_seconds / 1e12:.1f} TFLOP/s) | knn / matmul "
                 f"{seconds / matmul_seconds:.2f}x | recall@{k} {recall:.3f} vs float64 "
-                f"({check} queries) | brute-force pass {uncertified}/{args.queries} | "
+                f"({check} queries) | second pass {uncertified}/{args.queries} | "
                 f"without it {1e3 * fast_seconds:.2f} ms ({fast_seconds / matmul_seconds:.2f}x)")
         if k == 1 and kind == "gaussian" and not args.no_faiss:
           peers = bench_faiss(keys, queries, idx[:, 0])

@@ -56,7 +56,7 @@ def near_ties():
 def test_knn_exact_on_near_ties_of_one_trajectory(near_ties, k):
   """Consecutive steps of a trajectory: the float32 expansion |q|^2 - 2 q.k + |k|^2 far
   from the origin cannot tell them apart, and the bf16 matmul (a TPU's default) even less;
-  the certificate sends the queries it cannot vouch for to the brute-force pass."""
+  the certificate sends the queries it cannot vouch for to the second pass."""
   queries, keys = near_ties
   run = jax.jit(lambda q, x, matmul: retrieval.knn_with_stats(q, x, k, chunk=512, group=4,
                                                               extra_groups=1, matmul=matmul),
@@ -65,7 +65,7 @@ def test_knn_exact_on_near_ties_of_one_trajectory(near_ties, k):
     d, i, uncertified = run(queries, keys, matmul)
     _assert_exact_top_k(queries, keys, d, i, k)
     if matmul == "bf16":
-      assert int(uncertified) > 0      # the brute-force pass did run
+      assert int(uncertified) > 0      # the second pass did run
 
 
 @pytest.mark.parametrize("k", [1, 5])
