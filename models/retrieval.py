@@ -1,4 +1,4 @@
-"""Nearest-neighbour retrieval in JAX: exact chunked kNN, VINN weighting (MimicTouch),
+"""Nearest-neighbour retrieval in JAX: exact two-stage kNN (`knn`), VINN weighting (MimicTouch),
 TaMeSo-bot's random choice among the top k and MimicTouch's per-input normalisation. The
 frozen memory that acts with them inside a jitted env step is
 `models.retrieval_prior.RetrievalPrior`.
