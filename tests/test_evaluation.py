@@ -4,7 +4,6 @@ metrics of a jitted rollout against a hand-computed toy env."""
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 from brax.envs.base import State
 
 from mjx_tactile import evaluation

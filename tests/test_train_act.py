@@ -161,6 +161,9 @@ def test_an_interrupted_and_resumed_run_equals_an_uninterrupted_one(tmp_path, st
   _, got = supervised.restore_checkpoint(resumed.workdir)
   assert int(got["step"]) == 4
   jax.tree.map(np.testing.assert_array_equal, got["params"], want["params"])
+  # the report's training time counts both processes, more than the last one ran
+  final = json.load(open(os.path.join(resumed.workdir, "final_metrics.json")))
+  assert final["train_seconds"] > final["seconds"]
 
 
 def test_orderings_are_computed_from_the_intervals():

@@ -192,6 +192,9 @@ def test_an_interrupted_and_resumed_run_equals_an_uninterrupted_one(tmp_path, st
     got_step, got = supervised.restore_checkpoint(os.path.join(resumed.workdir, name), which)
     assert got_step == want_step
     jax.tree.map(np.testing.assert_array_equal, got["params"], want["params"])
+  # the report's training time counts both processes, more than the last one ran
+  final = json.load(open(os.path.join(resumed.workdir, name, job.FINAL_METRICS)))
+  assert final["train_seconds"] > final["seconds"]
   # a finished run is re-reported, not retrained
   before = os.path.getmtime(os.path.join(resumed.workdir, name, job.FINAL_METRICS))
   job.run_all(resumed, progress=False, load=fake_load(data))

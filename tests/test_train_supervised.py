@@ -2,7 +2,9 @@
 a NumPy trace of the same run, a NaN loss, and the preprocessing that travels with the
 params."""
 
+import json
 import os
+import time
 
 import jax
 import jax.numpy as jnp
@@ -193,14 +195,40 @@ def test_preprocessing_is_loaded_back_equal_and_other_data_is_refused(tmp_path):
     supervised.load_preprocessing(str(tmp_path / "elsewhere"))
 
 
-def test_logged_seconds_add_up_every_training_process(tmp_path):
-  """Two processes, the second resumed from step 2 after a cut at step 3: 30 + 25 s."""
-  from train.run_directory import RunDirectory
-  config = config_dict.ConfigDict({"lr": 0.1})
-  run = RunDirectory(str(tmp_path), config, ("lr",), 2, ("loss", "seconds"))
-  for step, seconds in ((1, 10.0), (2, 20.0), (3, 30.0), (3, 15.0), (4, 25.0)):
-    run.log(step, tensorboard=False, loss=0.0, seconds=seconds)
-  run.log(4, tensorboard=False, loss=1.0)   # a row without seconds
-  assert run.logged_seconds() == 55.0
-  assert run.logged_seconds("missing") == 0.0
-  run.close()
+def test_training_seconds_add_every_process_up_to_the_checkpoint_resumed(problem, tmp_path):
+  """A run cut after checkpoint 4 (its process started 100 s before), resumed by another
+  (started 5 s before): 100 + its part up to checkpoint 4, plus the second's 5 + its own
+  steps. Two calls of one process (one `started`, as train.act's evaluation loop makes)
+  count its time once."""
+  x, y = problem["x"], problem["y"]
+  calls = []
+
+  def interrupted(i):
+    calls.append(i)
+    if len(calls) == 6:
+      raise KeyboardInterrupt
+    return x[i], y[i]
+
+  def fit(workdir, total, started, batch_of=lambda i: (x[i], y[i])):
+    run = supervised.open_run(str(workdir), _config(), ("seed",), validation=True)
+    try:
+      return supervised.fit(run, problem["init"], problem["step"], batch_of, num_samples=N,
+                            batch_size=BATCH, total_steps=total, config=_config(),
+                            validate=problem["validate"], job="test", desc="test",
+                            progress=False, started=started)
+    finally:
+      run.close()
+
+  t = time.perf_counter()
+  with pytest.raises(KeyboardInterrupt):
+    fit(tmp_path / "a", STEPS, t - 100.0, interrupted)
+  first_part = json.load(open(tmp_path / "a" / "training_seconds.json"))["4"]["seconds"]
+  assert 100.0 <= first_part < 100.0 + (time.perf_counter() - t)
+  t2 = time.perf_counter()
+  out = fit(tmp_path / "a", STEPS, t2 - 5.0)
+  assert first_part + 5.0 <= out.train_seconds <= first_part + 5.0 + (time.perf_counter() - t2)
+  # one process, two calls with the same start: 2 s before it, then the rest
+  t3 = time.perf_counter()
+  fit(tmp_path / "b", 4, t3 - 2.0)
+  out = fit(tmp_path / "b", STEPS, t3 - 2.0)
+  assert 2.0 <= out.train_seconds <= 2.0 + (time.perf_counter() - t3)

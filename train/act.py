@@ -114,7 +114,8 @@ def train_variant(config: config_dict.ConfigDict, name: str, workdir: str,
                                                                        env.SUBTASKS))
   metrics = {"variant": name, "step": int(state.step), "val_loss": out.val_loss,
              "best_step": out.best_step, "evaluation": evaluations.get(config.steps),
-             "seconds": time.perf_counter() - t0, "device": str(jax.devices()[0])}
+             "seconds": time.perf_counter() - t0, "train_seconds": out.train_seconds,
+             "device": str(jax.devices()[0])}
   run.write_json("final_metrics.json", metrics)
   run.close()
   return metrics

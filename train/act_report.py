@@ -104,7 +104,8 @@ def _plot(config, final: dict[str, dict], subtasks, path: str, curves: dict) -> 
     rate = np.array([100 * final[n][subtask]["rate"] for n in names])
     ci = np.array([[100 * final[n][subtask]["ci95"][0] for n in names],
                    [100 * final[n][subtask]["ci95"][1] for n in names]])
-    bars.bar(x, rate, width, yerr=np.clip([rate - ci[0], ci[1] - rate], 0.0, None), capsize=3, label=subtask)
+    bars.bar(x, rate, width, yerr=np.clip([rate - ci[0], ci[1] - rate], 0.0, None),
+             capsize=3, label=subtask)
     seeded = [(xi, seed[n][j]) for xi, n in zip(x, names) if n in seed]
     if seeded:
       bars.plot(*zip(*seeded), "k_", markersize=12, label="seed 003" if j == 0 else None)
@@ -193,7 +194,8 @@ def write_report(config: config_dict.ConfigDict, results: dict[str, dict]) -> st
   lines += [f"- {text}: **{verdict}**" for text, verdict in orderings(config.task, final)]
   lines += ["", "![success and validation loss](report.png)", "", video, ""]
   lines += ["Training: " + ", ".join(
-      f"{bimanual_act.VARIANTS[n].label} {r['step']} steps in {r['seconds']:.0f} s"
+      f"{bimanual_act.VARIANTS[n].label} {r['step']} steps in "
+      f"{r.get('train_seconds', r['seconds']):.0f} s of training processes"
       for n, r in results.items()) + f" on {next(iter(results.values()))['device']}."]
   files.write_text(path, "\n".join(lines) + "\n")
   return path

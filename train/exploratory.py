@@ -90,7 +90,8 @@ def train_run(config: config_dict.ConfigDict, spec: estimation.RunSpec, samples,
              "mean_offset_mse": estimation.mean_offset_mse(samples.label[train],
                                                            samples.label[val]),
              "batch_size": batch_size, "train_samples": len(train), "val_samples": len(val),
-             "seconds": time.perf_counter() - t0, "device": str(jax.devices()[0])}
+             "seconds": time.perf_counter() - t0, "train_seconds": out.train_seconds,
+             "device": str(jax.devices()[0])}
   run.write_json(FINAL_METRICS, metrics)
   run.close()
   print(f"[exploratory] {spec.name}: validation MSE {out.best_val_loss:.3f} mm^2 (best, step "

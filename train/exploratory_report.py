@@ -292,11 +292,12 @@ def _markdown(config: config_dict.ConfigDict, t: dict, verdicts, results: dict) 
   lines += ["", "![Tables I and II](tables.png)", "", "![Fig. 6](fig6.png)", "",
             "## Every run", "",
             "| Run | Best val MSE | Best step | Final val MSE | Mean-offset MSE | Steps | "
-            "Train / val clips | Seconds |", "|---" * 8 + "|"]
+            "Train / val clips | Training s |", "|---" * 8 + "|"]
   for name, r in results.items():
     lines.append(f"| {name} | {_value(r['val_mse'])} | {r['best_step']} | "
                  f"{_value(r['final_val_mse'])} | {r['mean_offset_mse']:.3f} | {r['step']} | "
-                 f"{r['train_samples']} / {r['val_samples']} | {r['seconds']:.0f} |")
+                 f"{r['train_samples']} / {r['val_samples']} | "
+                 f"{r.get('train_seconds', r['seconds']):.0f} |")
   devices = sorted({r["device"] for r in results.values()})
   lines += ["", f"Device: {', '.join(devices) or 'none'}. Seconds: the invocation that "
             "finished each run (a resumed run counts only its last part)."]

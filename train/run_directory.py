@@ -56,6 +56,9 @@ def restore_latest(directory: str, like) -> tuple[object, int | None]:
   return manager.restore(step, args=ocp.args.StandardRestore(like)), int(step)
 
 
+TRAINING_SECONDS = "training_seconds.json"   # step -> seconds of training up to it
+
+
 class RunDirectory:
   """`workdir` of one run. `fixed` names the config keys (dotted prefixes) that must match
   a checkpoint's for it to be resumed, e.g. ("model", "batch_size")."""
@@ -135,12 +138,24 @@ class RunDirectory:
     values = [float(v) for s, v in self._column(column) or () if s == str(step) and v != ""]
     return values[-1] if values else None
 
-  def logged_seconds(self, column: str = "seconds") -> float:
-    """Wall seconds of every process that trained this run, each to its last logged row:
-    `column` counts from its process's start, so a drop starts the next process's part."""
-    values = [float(v) for _, v in self._column(column) or () if v != ""]
-    ends = [a for a, b in zip(values, values[1:]) if b < a]
-    return sum(ends) + (values[-1] if values else 0.0)
+  def seconds_record(self, step: int) -> dict | None:
+    """What `record_seconds` wrote with the checkpoint of `step`; None if nothing was."""
+    path = os.path.join(self.workdir, TRAINING_SECONDS)
+    if not os.path.exists(path):
+      return None
+    with open(path) as f:
+      return json.load(f).get(str(step))
+
+  def record_seconds(self, step: int, record: dict) -> None:
+    """Keeps `record` (training seconds up to the checkpoint of `step`, and whose) for a
+    resume to go on from; atomic, like every write of a run."""
+    path = os.path.join(self.workdir, TRAINING_SECONDS)
+    recorded = {}
+    if os.path.exists(path):
+      with open(path) as f:
+        recorded = json.load(f)
+    recorded[str(step)] = record
+    self.write_json(TRAINING_SECONDS, recorded)
 
   def write_json(self, name: str, content: dict) -> None:
     files.write_json(os.path.join(self.workdir, name), content, indent=2)

@@ -43,6 +43,9 @@ class Outcome(NamedTuple):
   # seconds this call spent in the train steps (with batch building), validation and
   # checkpoint writes (latest and best)
   timing: dict | None = None
+  # wall seconds of training to this state, over every process that trained the run (each
+  # from its `started`), as recorded with the checkpoint each resume went on from
+  train_seconds: float | None = None
 
 
 def open_run(workdir: str, config: config_dict.ConfigDict, fixed: tuple[str, ...],
@@ -95,11 +98,19 @@ def fit(run: RunDirectory, state, train_step: Callable, batch_of: Callable, *,
   the last step. A non-finite loss stops the run (FloatingPointError), keeping the last
   good checkpoint; a step's loss is read while the next step runs, and before anything of
   its step is written. The logged `seconds` count from `started` (a perf_counter time;
-  default now). Closing `run` is the caller's, after it has written its results."""
+  default now); so does `Outcome.train_seconds`, which adds the part of every earlier
+  process up to the checkpoint this one resumed from. Closing `run` is the caller's, after
+  it has written its results."""
   t0 = time.perf_counter() if started is None else started
   mesh = data_parallel.data_mesh()
   data_parallel.check_batch(batch_size, mesh)
   state, resumed = run.restore_or(state)
+  # the training seconds of earlier processes: a checkpoint's record holds the total and,
+  # for a later call of the same process (same `started`), the part before it
+  process = f"{os.getpid()}:{t0!r}"
+  record = run.seconds_record(int(state.step)) if resumed else None
+  before = 0.0 if record is None else (
+      record["before"] if record["process"] == process else record["seconds"])
   if resumed:
     print(f"[{job}] resumed from step {int(state.step)}")
   state = data_parallel.replicate(state, mesh)
@@ -150,6 +161,8 @@ def fit(run: RunDirectory, state, train_step: Callable, batch_of: Callable, *,
         bar.set_postfix(loss=f"{loss:.4f}")
       if saving:
         t_save = time.perf_counter()
+        run.record_seconds(done, {"seconds": before + t_save - t0, "before": before,
+                                  "process": process})
         run.save(done, state)
         timing["checkpoint_s"] += time.perf_counter() - t_save
       bar.update(1)
@@ -162,12 +175,14 @@ def fit(run: RunDirectory, state, train_step: Callable, batch_of: Callable, *,
     if best:
       best.close()
   ran = int(state.step) - first_step
+  train_seconds = before + (time.perf_counter() - t0 if ran else 0.0)
   if ran:
     print(f"[{job}] {ran} steps: {timing['train_s']:.1f} s training (the first step's "
           f"compile included), {timing['validation_s']:.1f} s validating, "
           f"{timing['checkpoint_s']:.1f} s writing checkpoints")
   return Outcome(state, loss, val_loss, best.step if best else None,
-                 best.val_loss if best and math.isfinite(best.val_loss) else None, timing)
+                 best.val_loss if best and math.isfinite(best.val_loss) else None, timing,
+                 train_seconds)
 
 
 def restore_checkpoint(workdir: str, which: str = "latest") -> tuple[int, dict]:

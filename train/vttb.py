@@ -197,7 +197,7 @@ def train_model(config: config_dict.ConfigDict, name: str, workdir: str,
   metrics = {"model": name, "step": int(out.state.step), "val_loss": out.val_loss,
              "best_step": out.best_step, "best_val_loss": out.best_val_loss,
              "evaluation": evaluation, "seconds": time.perf_counter() - t0,
-             "train_seconds": run.logged_seconds(),
+             "train_seconds": out.train_seconds,
              "timing": out.timing, "device": str(jax.devices()[0])}
   run.write_json("final_metrics.json", metrics)
   run.close()

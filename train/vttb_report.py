@@ -100,7 +100,8 @@ def _plot_fig5(final: dict[str, dict], parts: tuple[str, ...], path: str) -> Non
           ci = np.array([[100 * final[name]["parts"][p]["completed"]["ci95"][k]
                           if p in final[name]["parts"] else np.nan for p in parts]
                          for k in (0, 1)])
-          panel.errorbar(x, rate, yerr=np.clip([rate - ci[0], ci[1] - rate], 0.0, None), fmt="none", ecolor="k",
+          panel.errorbar(x, rate, yerr=np.clip([rate - ci[0], ci[1] - rate], 0.0, None),
+                         fmt="none", ecolor="k",
                          capsize=2, linewidth=0.8)
         bottom = bottom + np.nan_to_num(rate)
       for xi in x:
