@@ -49,7 +49,7 @@ def bench_jax(keys: np.ndarray, queries: np.ndarray, chunk: int, k: int, selecti
   k_dev, q_dev = jax.device_put(keys), jax.device_put(queries)
   opts = dict(chunk=chunk, selection=selection, group=group)
   f = jax.jit(lambda q, x: retrieval.knn_with_stats(q, x, k, **opts))
-  fast = jax.jit(lambda q, x: retrieval.knn_with_stats(q, x, k, brute_force=False, **opts))
+  fast = jax.jit(lambda q, x: retrieval.knn_with_stats(q, x, k, second_pass=False, **opts))
   mm = jax.jit(retrieval.distance_matmul)
   for fn in (f, fast, mm):
     for _ in range(2):

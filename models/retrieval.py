@@ -6,7 +6,7 @@ frozen memory that acts with them inside a jitted env step is
 Shapes: Q queries, M database keys, D features, K neighbours, A action dims.
 """
 
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -104,14 +104,18 @@ def _pallas_group_minima(q_centred, q_sq, keys, key_sq, group: int, block_q: int
   return minima[:num_queries, :keys.shape[0] // group]
 
 
+def _resolve_matmul(matmul: str) -> str:
+  if matmul == "auto":
+    return selection_matmul()
+  if matmul not in _INPUT_ROUNDING:
+    raise ValueError(f"matmul must be 'auto' or one of {tuple(_INPUT_ROUNDING)}, got {matmul!r}")
+  return matmul
+
+
 def distance_matmul(queries: jax.Array, keys: jax.Array, matmul: str = "auto") -> jax.Array:
   """[Q, M] queries @ keys.T in the precision `knn` selects with: the matmul that `knn`'s
   time is measured against (bench.retrieval)."""
-  if matmul == "auto":
-    matmul = selection_matmul()
-  if matmul not in _INPUT_ROUNDING:
-    raise ValueError(f"matmul must be 'auto' or one of {tuple(_INPUT_ROUNDING)}, got {matmul!r}")
-  return _dot_keys(queries, keys, matmul)
+  return _dot_keys(queries, keys, _resolve_matmul(matmul))
 
 
 def _exact_topk(queries: jax.Array, keys: jax.Array, valid: jax.Array, k: int, block: int
@@ -130,23 +134,25 @@ def _exact_topk(queries: jax.Array, keys: jax.Array, valid: jax.Array, k: int, b
   return _chunked_topk(sq_dist, queries.shape[0], padded.shape[0], k, block)
 
 
-def _select_certified(queries, keys, k, chunk, group, extra_groups, matmul, num_keys,
-                      selection):
-  """The selection and exact stages of `knn`: squared distances [Q, k] and indices
-  [Q, k], which queries [Q] the rounding bound could not certify, which are finite [Q],
-  and the number of real keys."""
-  if matmul not in _INPUT_ROUNDING:
-    raise ValueError(f"matmul must be 'auto' or one of {tuple(_INPUT_ROUNDING)}, got {matmul!r}")
+class _Memory(NamedTuple):
+  """`knn`'s keys as both of its passes read them, prepared once per call."""
+  keys: jax.Array       # [M, D] as given: the exact distances come from these
+  padded: jax.Array     # [M + pad, D] centred, zero past the real keys, a multiple of chunk
+  key_sq: jax.Array     # [M + pad] squared norms of `padded`, inf past the real keys
+  center: jax.Array     # [D]
+  radius: jax.Array     # [] the largest centred key norm
+  valid: jax.Array      # [] or int: how many leading rows are keys
+  group: int
+  chunk: int
+
+
+def _prepare(keys, chunk, group, num_keys, selection) -> _Memory:
   cpu = jax.default_backend() == "cpu"
   if group is None:   # measured: a CPU pays for the re-ranked keys, a GPU for the top-k
     group = 8 if cpu else 32
   if group < 1:
     raise ValueError(f"group must be >= 1, got {group}")
-  if selection not in ("xla", "pallas"):
-    raise ValueError(f"selection must be 'xla' or 'pallas', got {selection!r}")
-  if selection == "pallas":   # the kernel's dot is TF32 (exact float32 when interpreted)
-    matmul = "tf32"
-  m, dim = keys.shape
+  m = keys.shape[0]
   valid = m if num_keys is None else num_keys
   real = jnp.arange(m) < valid                                       # [M]
   # distances do not change under a shift; centring shrinks the rounding of the expansion
@@ -156,14 +162,27 @@ def _select_certified(queries, keys, k, chunk, group, extra_groups, matmul, num_
   else:
     center = jnp.sum(jnp.where(real[:, None], keys, 0.0), 0) / jnp.maximum(valid, 1)
     centred = jnp.where(real[:, None], keys - center, 0.0)
-  q_centred = queries - center
   group = min(group, m) if selection == "xla" else group
   if chunk is None:   # measured: a CPU's caches favour small blocks, a GPU's launches large
     chunk = 8192 if cpu else 65536
   chunk = max(group, min(chunk, -(-m // group) * group) // group * group)
   padded = jnp.pad(centred, ((0, (-m) % chunk), (0, 0)))
   key_sq = jnp.sum(padded * padded, axis=1)
+  radius = jnp.sqrt(jnp.max(jnp.where(jnp.arange(padded.shape[0]) < valid, key_sq, 0.0)))
   key_sq = jnp.where(jnp.arange(padded.shape[0]) < valid, key_sq, jnp.inf)   # padding: never near
+  return _Memory(keys, padded, key_sq, center, radius, valid, group, chunk)
+
+
+def _select_certified(queries, memory: _Memory, k, extra_groups, matmul, selection):
+  """The selection and exact stages of `knn`: squared distances [Q, k] and indices
+  [Q, k], which queries [Q] the rounding bound could not certify, and which are finite
+  [Q]."""
+  if selection == "pallas":   # the kernel's dot is TF32 (exact float32 when interpreted)
+    matmul = "tf32"
+  keys, padded, key_sq, valid = memory.keys, memory.padded, memory.key_sq, memory.valid
+  group, chunk = memory.group, memory.chunk
+  m, dim = keys.shape
+  q_centred = queries - memory.center
   q_sq = jnp.sum(q_centred * q_centred, axis=1, keepdims=True)
   num_groups = padded.shape[0] // group
   per_chunk = chunk // group
@@ -212,38 +231,39 @@ def _select_certified(queries, keys, k, chunk, group, extra_groups, matmul, num_
   u_in = _INPUT_ROUNDING[matmul]
   # (2.2 D, not 1.6 D: a tensor core may truncate its float32 sums, doubling their u)
   bound = 1.01 * (u_in + u_in ** 2 + (2.2 * dim + 5) * _F32_UNIT)
-  radius = jnp.sqrt(jnp.max(jnp.where(real, jnp.sum(centred * centred, 1), 0.0)))
-  q_radius = jnp.sqrt(q_sq[:, 0])
-  slack = bound * (q_radius + radius) ** 2
+  slack = bound * (jnp.sqrt(q_sq[:, 0]) + memory.radius) ** 2
   left_out = best[:, selected] if kept > selected else jnp.full((num_queries,), jnp.inf)
   kth = exact_sq[:, -1] * (1.0 + (dim + 2) * _F32_UNIT)
   finite = jnp.all(jnp.isfinite(queries), axis=1)
   pending = finite & ~(left_out - slack >= kth)
 
-  return exact_sq, idx, pending, finite, valid
+  return exact_sq, idx, pending, finite
 
 
 def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | None = None,
                    group: int | None = None, extra_groups: int | None = None,
                    matmul: str = "auto", fallback_batch: int = 32,
                    num_keys: jax.Array | int | None = None, selection: str = "xla",
-                   brute_force: bool = True) -> tuple[jax.Array, jax.Array, jax.Array]:
+                   second_pass: bool = True) -> tuple[jax.Array, jax.Array, jax.Array]:
   """`knn`, and how many queries [] its rounding bound could not certify (those took the
-  second pass). See `knn` for the arguments. `brute_force=False` skips that pass, so the
+  second pass). See `knn` for the arguments. `second_pass=False` skips it, so the
   uncertified queries' neighbours may be inexact: for timing the stages apart."""
   _check_database(keys)
   _check_queries(queries, keys, k)
   queries, keys = jnp.asarray(queries), jnp.asarray(keys)
-  if matmul == "auto":
-    matmul = selection_matmul()
-  exact_sq, idx, pending, finite, valid = _select_certified(
-      queries, keys, k, chunk, group, extra_groups, matmul, num_keys, selection)
+  matmul = _resolve_matmul(matmul)
+  if selection not in ("xla", "pallas"):
+    raise ValueError(f"selection must be 'xla' or 'pallas', got {selection!r}")
+  memory = _prepare(keys, chunk, group, num_keys, selection)
+  exact_sq, idx, pending, finite = _select_certified(queries, memory, k, extra_groups, matmul,
+                                                     selection)
+  valid = memory.valid
   block = max(256, 2 ** 25 // (fallback_batch * keys.shape[1]))
 
   def uncertified(state):
     return jnp.any(state[2])
 
-  def second_pass(state):
+  def refine(state):
     """Up to `fallback_batch` uncertified queries: the selection again in float32 (one
     matmul, the bound ~30x tighter than TF32's), then brute force on the differences for
     any it still cannot certify."""
@@ -254,8 +274,7 @@ def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | Non
     if matmul == "f32" and selection == "xla":   # the first pass was this one already
       f_sq, f_ids = _exact_topk(q_f, keys, valid, k, block)
     else:
-      f_sq, f_ids, still, _, _ = _select_certified(q_f, keys, k, chunk, group, extra_groups,
-                                                   "f32", num_keys, "xla")
+      f_sq, f_ids, still, _ = _select_certified(q_f, memory, k, extra_groups, "f32", "xla")
       b_sq, b_ids = jax.lax.cond(jnp.any(still & take),
                                  lambda: _exact_topk(q_f, keys, valid, k, block),
                                  lambda: (f_sq, f_ids))
@@ -265,8 +284,8 @@ def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | Non
     ids = ids.at[rows_f].set(jnp.where(take[:, None], f_ids, ids[rows_f]))
     return d_sq, ids, todo.at[rows_f].set(False)
 
-  if brute_force:
-    exact_sq, idx, _ = jax.lax.while_loop(uncertified, second_pass, (exact_sq, idx, pending))
+  if second_pass:
+    exact_sq, idx, _ = jax.lax.while_loop(uncertified, refine, (exact_sq, idx, pending))
   dist = jnp.sqrt(exact_sq)
   keep = finite[:, None] & jnp.isfinite(dist)
   return (jnp.where(finite[:, None], dist, jnp.inf), jnp.where(keep, idx, -1),
