@@ -47,7 +47,7 @@ case "$1" in
     # (selection pallas: the fused kernel of models/knn_kernel.py)
     timeout ${KNN_TIMEOUT:-400} python3 -m bench.retrieval --keys ${KNN_KEYS:-100000 1000000} \
       --k 1 5 --selection xla pallas --no-faiss --encoder-steps 0 --kernel-configs \
-      128x128x32:8 128x128x32:4 64x128x32:4 128x64x32:4 64x64x32:4 2>&1 | grep -v Warning \
+      128x128x32:4 128x128x64:4 128x256x32:8 256x128x32:8 64x256x32:4 2>&1 | grep -v Warning \
       | tee "$OUT/knn.txt" ;;
   residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant)
     # issue 5, cut to fit one 10-minute call each (H100 times of 2026-12-15):

@@ -18,12 +18,14 @@ from jax.experimental.pallas import triton as plgpu
 
 def group_minima(queries: jax.Array, query_sq: jax.Array, keys: jax.Array, key_sq: jax.Array,
                  group: int, block_q: int = 128, block_k: int = 128, block_d: int = 32,
-                 num_warps: int = 8, num_stages: int = 3, interpret: bool = False) -> jax.Array:
+                 num_warps: int = 4, num_stages: int = 3, interpret: bool = False) -> jax.Array:
   """[Q, M / G] the minimum over each `group` consecutive keys of the expanded squared
   distance, from queries [Q, D], their squared norms [Q], keys [M, D] and theirs [M] (inf
   for a padding key). Each program computes a [block_q, block_k] tile. Q must divide by
   `block_q`, M by `block_k`, `block_k` by `group` and D by `block_d`; all powers of two,
-  the blocks at least 16 (Triton's dot). `interpret` runs it on any backend, for tests."""
+  the blocks at least 16 (Triton's dot). `interpret` runs it on any backend, for tests.
+  The default tile and warps were the fastest of five on an H200 (BENCHMARKS.md,
+  2026-12-24: 11.3 ms at 1M x 256 x 4096, against 12.3 ms with 8 warps)."""
   num_queries, dim = queries.shape
   num_keys = keys.shape[0]
   for name, size, block in (("queries", num_queries, block_q), ("keys", num_keys, block_k),

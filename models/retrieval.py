@@ -104,6 +104,27 @@ def _pallas_group_minima(q_centred, q_sq, keys, key_sq, group: int, block_q: int
   return minima[:num_queries, :keys.shape[0] // group]
 
 
+def _smallest(values: jax.Array, count: int, block: int = 32) -> tuple[jax.Array, jax.Array]:
+  """The `count` smallest entries of each row of `values` [Q, N], ascending [Q, count], and
+  their columns [Q, count]. Long rows take two small top-ks in place of one over N (on a
+  GPU a top-k over 31250 columns cost more than the selection kernel's writes): one over
+  the minima of `block`-column blocks, then one over the chosen blocks' columns. The
+  values are exactly a full top-k's: each of the `count` smallest lies in a block whose
+  minimum is among the `count` smallest block minima (ties may name other columns of the
+  same value). Columns past N (padding) hold inf."""
+  num_queries, n = values.shape
+  if n < 8 * block * count:
+    neg, cols = jax.lax.top_k(-values, count)
+    return -neg, cols
+  blocks = jnp.pad(values, ((0, 0), (0, (-n) % block)), constant_values=jnp.inf)
+  blocks = blocks.reshape(num_queries, -1, block)                    # [Q, N / block, block]
+  _, chosen = jax.lax.top_k(-jnp.min(blocks, axis=2), count)         # [Q, count]
+  candidates = jnp.take_along_axis(blocks, chosen[:, :, None], axis=1)
+  neg, pick = jax.lax.top_k(-candidates.reshape(num_queries, -1), count)
+  cols = jnp.take_along_axis(chosen, pick // block, axis=1) * block + pick % block
+  return -neg, cols
+
+
 def _resolve_matmul(matmul: str) -> str:
   if matmul == "auto":
     return selection_matmul()
@@ -207,8 +228,7 @@ def _select_certified(queries, memory: _Memory, k, extra_groups, matmul, selecti
 
   if selection == "pallas":
     minima = _pallas_group_minima(q_centred, q_sq[:, 0], padded, key_sq, group)
-    neg, best_g = jax.lax.top_k(-minima, kept)                       # [Q, kept]
-    best = -neg
+    best, best_g = _smallest(minima, kept)                           # [Q, kept]
   else:
     init = (jnp.full((num_queries, kept), jnp.inf),
             jnp.full((num_queries, kept), -1, jnp.int32))

@@ -71,14 +71,38 @@ def test_knn_exact_on_near_ties_of_one_trajectory(near_ties, k):
 @pytest.mark.parametrize("k", [1, 5])
 def test_knn_with_the_fused_selection_kernel_interpreted(near_ties, k):
   """selection="pallas": the GPU kernel's group minima (interpreted here, on the CPU), on
-  Gaussian keys with sizes off its blocks and on the near-tie trajectory."""
+  Gaussian keys with sizes off its blocks, on the near-tie trajectory, and on 50,000 keys,
+  whose 3125 group minima take `_smallest`'s two-stage top-k."""
   rng = np.random.default_rng(11)
   gaussian = (rng.normal(size=(37, 40)).astype(np.float32),
               rng.normal(size=(1000, 40)).astype(np.float32))
+  many = (rng.normal(size=(20, 32)).astype(np.float32),
+          rng.normal(size=(50_000, 32)).astype(np.float32))
   run = jax.jit(lambda q, x: retrieval.knn_with_stats(q, x, k, group=16, selection="pallas"))
-  for queries, keys in (gaussian, (near_ties[0][:32], near_ties[1][:1024])):
+  for queries, keys in (gaussian, (near_ties[0][:32], near_ties[1][:1024]), many):
     d, i, _ = run(queries, keys)
     _assert_exact_top_k(queries, keys, d, i, k)
+
+
+@pytest.mark.parametrize("n", [7, 200, 203])
+def test_smallest_equals_a_full_sort_with_ties_and_padding(n):
+  """`_smallest` (two small top-ks on long rows, one on short) gives exactly the sorted
+  row's first entries, with columns holding them, on rows full of ties (few distinct
+  values) and some inf; 200 and 203 columns in blocks of 4 take the two-stage path."""
+  rng = np.random.default_rng(n)
+  values = rng.integers(0, 12, size=(64, n)).astype(np.float32)
+  values[rng.random(values.shape) < 0.1] = np.inf
+  values[0] = np.inf                                      # a row of padding only
+  for count in (1, 3, 5):
+    got, cols = jax.jit(retrieval._smallest, static_argnums=(1, 2))(values, count, 4)
+    np.testing.assert_array_equal(got, np.sort(values, axis=1)[:, :count])
+    cols = np.asarray(cols)
+    assert cols.min() >= 0
+    inside = cols < n
+    np.testing.assert_array_equal(
+        np.take_along_axis(values, np.minimum(cols, n - 1), 1)[inside], np.asarray(got)[inside])
+    assert np.isinf(np.asarray(got)[~inside]).all()       # a padding column only for inf
+    assert all(len(set(row)) == count for row in cols)      # no column twice
 
 
 @pytest.mark.parametrize("matmul", ["f32", "bf16"])
