@@ -80,11 +80,16 @@ def make_evaluator(reset_fn: Callable, step_fn: Callable, policy_fn: Callable,
 
 
 def evaluate(evaluator, params, reset_args, keys: jax.Array, batch: int) -> dict:
-  """`evaluator` over `keys` [E] in batches of `batch` (one compile; the last batch may
-  be smaller); per-episode metrics concatenated as NumPy arrays [E]."""
+  """`evaluator` over `keys` [E] in batches of min(`batch`, E); per-episode metrics
+  concatenated as NumPy arrays [E]. One compile: a short last batch is filled with the
+  first keys again and its extra episodes dropped (a smaller shape would compile anew,
+  ~60 s for the peg evaluator on a GPU)."""
+  num = len(keys)
+  batch = max(1, min(batch, num))
+  keys = keys[np.arange(num + -num % batch) % num]
   outs = [jax.device_get(evaluator(params, reset_args, keys[i:i + batch]))
           for i in range(0, len(keys), batch)]
-  return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+  return {k: np.concatenate([o[k] for o in outs])[:num] for k in outs[0]}
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:

@@ -77,6 +77,23 @@ def test_episode_metrics_count_only_the_live_steps():
   np.testing.assert_allclose(merged["time_to_insert"], np.full(5, 0.5))   # x = 3 at step 1
   summary = evaluation.summarise(merged)
   assert summary["successes"] == 5 and summary["episodes"] == 5 and summary["safety_stops"] == 0
+  # 5 episodes in batches of 2: the last batch is padded, so batch 2 stays the one compile
+  assert run._cache_size() == 1
+
+
+def test_evaluate_pads_the_last_batch_and_keeps_each_episode_its_own_key():
+  """Per-episode results of batched `evaluate` equal one call over all keys, in order,
+  for every batch size (3 and 4 leave a short last batch, 9 is more than the episodes)."""
+  def run(params, args, keys):
+    return {"first": keys[:, 0] + params, "seen": jnp.full(keys.shape[0], args)}
+  keys = jax.random.split(jax.random.PRNGKey(2), 7)
+  whole = jax.device_get(run(jnp.uint32(1), jnp.int32(keys.shape[0]), keys))
+  for batch in (3, 4, 7, 9):
+    shapes = []
+    counted = lambda p, a, k: (shapes.append(k.shape[0]), run(p, jnp.int32(k.shape[0]), k))[1]
+    merged = evaluation.evaluate(counted, jnp.uint32(1), None, keys, batch)
+    np.testing.assert_array_equal(merged["first"], whole["first"])
+    assert set(shapes) == {min(batch, 7)} and len(merged["seen"]) == 7
 
 
 def test_a_stateful_policy_carries_its_state_and_freezes_with_the_episode():
