@@ -117,6 +117,30 @@ def bench_job_loop(env, name: str, size: str, steps: int) -> dict:
   return {"steps_per_s": steps / timings[1], "first_step_s": timings[0]}
 
 
+def bench_job_step(env, name: str, size: str, steps: int) -> dict:
+  """train.vttb's jitted step alone (`make_train_step`: augmentation inside, state not
+  donated) on one device batch of 16, no loop around it: steps/s after compile. Beside
+  `bench_train` (no augmentation, donated) and `bench_job_loop` it says which side of
+  the job's loop its time is on."""
+  config = vttb_config.get_config(size)
+  batch = synthetic_batch(env, config.model_config, 16, np.random.default_rng(0))
+  model = vttb_registry.make_policy_model(name, config.model_config)
+  params = jax.jit(model.init)(jax.random.PRNGKey(0), batch)
+  tx = optax.adam(config.learning_rate)
+  state = vttb_job.TrainState(jnp.zeros((), jnp.int32), params, tx.init(params))
+  train_step = vttb_job.make_train_step(name, config.model_config, config.augmentation, tx, 0)
+  t = time.perf_counter()
+  for _ in range(2):   # the second call sees the first's output types
+    state, loss = train_step(state, batch)
+  jax.block_until_ready(loss)
+  compile_s = time.perf_counter() - t
+  t = time.perf_counter()
+  for _ in range(steps):
+    state, loss = train_step(state, batch)
+  jax.block_until_ready(loss)
+  return {"steps_per_s": steps / (time.perf_counter() - t), "compile_s": compile_s}
+
+
 def bench_closed_loop(env, model_config, envs: int) -> dict:
   """Episodes/s of tasks.vttb's evaluator (one pose) with random VTTB params."""
   rng = np.random.default_rng(0)
@@ -170,6 +194,10 @@ def main(argv=None):
           f"{r['steps_per_s']:.2f} steps/s, {r['samples_per_s']:.0f} samples/s (compile "
           f"{r['compile_s']:.0f} s)", flush=True)
     if args.job_steps:
+      r = bench_job_step(env, name, args.size, args.train_steps)
+      print(f"train {name}, train.vttb's jitted step alone (augmentation, state not donated; "
+            f"one device batch): {r['steps_per_s']:.2f} steps/s (compile {r['compile_s']:.0f} s)",
+            flush=True)
       r = bench_job_loop(env, name, args.size, args.job_steps)
       print(f"train {name} in train.vttb's loop (host batches, augmentation, loss check): "
             f"{r['steps_per_s']:.2f} steps/s (first step {r['first_step_s']:.0f} s)",
