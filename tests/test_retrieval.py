@@ -71,13 +71,14 @@ def test_knn_exact_on_near_ties_of_one_trajectory(near_ties, k):
 @pytest.mark.parametrize("k", [1, 5])
 def test_knn_with_the_fused_selection_kernel_interpreted(near_ties, k):
   """selection="pallas": the GPU kernel's group minima (interpreted here, on the CPU), on
-  Gaussian keys with sizes off its blocks, on the near-tie trajectory, and on 50,000 keys,
-  whose 3125 group minima take `_smallest`'s two-stage top-k."""
+  Gaussian keys with sizes off its blocks, on the near-tie trajectory, and on 26,000 keys,
+  whose 1625 group minima take `_smallest`'s two-stage top-k at k = 1 (at k = 5 its unit
+  test covers it)."""
   rng = np.random.default_rng(11)
   gaussian = (rng.normal(size=(37, 40)).astype(np.float32),
               rng.normal(size=(1000, 40)).astype(np.float32))
   many = (rng.normal(size=(20, 32)).astype(np.float32),
-          rng.normal(size=(50_000, 32)).astype(np.float32))
+          rng.normal(size=(26_000, 32)).astype(np.float32))
   run = jax.jit(lambda q, x: retrieval.knn_with_stats(q, x, k, group=16, selection="pallas"))
   for queries, keys in (gaussian, (near_ties[0][:32], near_ties[1][:1024]), many):
     d, i, _ = run(queries, keys)
