@@ -279,6 +279,12 @@ def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | Non
                                                      selection)
   valid = memory.valid
   block = max(256, 2 ** 25 // (fallback_batch * keys.shape[1]))
+  # the second pass's few queries take the keys in far fewer, larger chunks ([F, chunk]
+  # distances at most 2^25 floats): each chunk of the scan is a handful of small kernels
+  chunks = memory.padded.shape[0] // memory.chunk
+  per_scan = max(1, min(chunks, 2 ** 25 // (fallback_batch * memory.chunk)))
+  per_scan = max(j for j in range(1, per_scan + 1) if chunks % j == 0)
+  fallback_memory = memory._replace(chunk=memory.chunk * per_scan)
 
   def uncertified(state):
     return jnp.any(state[2])
@@ -294,7 +300,8 @@ def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | Non
     if matmul == "f32" and selection == "xla":   # the first pass was this one already
       f_sq, f_ids = _exact_topk(q_f, keys, valid, k, block)
     else:
-      f_sq, f_ids, still, _ = _select_certified(q_f, memory, k, extra_groups, "f32", "xla")
+      f_sq, f_ids, still, _ = _select_certified(q_f, fallback_memory, k, extra_groups, "f32",
+                                                "xla")
       b_sq, b_ids = jax.lax.cond(jnp.any(still & take),
                                  lambda: _exact_topk(q_f, keys, valid, k, block),
                                  lambda: (f_sq, f_ids))
