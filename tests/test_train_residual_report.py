@@ -34,6 +34,21 @@ def test_report_verdicts_compare_success_and_safety_stops_by_wilson_intervals():
   assert "16 of 32 episodes vs 30 of 32 for prior_A: fewer" in against_a[1]
 
 
+def test_targets_check_issue_5_and_issue_57_from_the_rates():
+  def row(variant, split, condition, successes, n=1000):
+    return {"variant": variant, "split": split, "condition": condition, "episodes": n,
+            "success_rate": successes / n}
+  lines = residual_report.targets([
+      row("prior", "seen", "peg 20 mm", 99), row("residual_hybrid", "seen", "peg 20 mm", 949),
+      row("residual_hybrid", "unseen", "tilt 3 deg", 801),
+      row("residual_hybrid", "unseen", "misalign 10 deg", 900)])
+  assert lines == [
+      "- seen (peg 20 mm): hybrid 94.9%, target 95%: not met; prior alone 9.9% (target: at "
+      "most 70%)",
+      "- unseen (tilt 3 deg): hybrid 80.1%, target 80%: met; issue 57's 90%: not met",
+      "- unseen (misalign 10 deg): hybrid 90.0%, target 80%: met; issue 57's 90%: met"]
+
+
 def test_result_line_states_the_counts_interval_and_stops():
   row = {"variant": "prior", "split": "seen", "condition": "peg 20 mm", "episodes": 1000,
          "successes": 212, "success_rate": 0.212, "ci95": list(wilson_interval(212, 1000)),

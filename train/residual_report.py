@@ -142,7 +142,8 @@ def ordering_sentences(results: list) -> list[str]:
 
 
 def targets(results: list) -> list[str]:
-  """The issue's targets, checked against the hybrid residual's numbers."""
+  """The issues' targets, checked against the hybrid residual's numbers: issue 5's 95%
+  seen and 80% unseen, and issue 57's 90% on every unseen condition."""
   lines = []
   hybrid = [r for r in results if r["variant"] == "residual_hybrid"]
   prior = {(r["split"], r["condition"]): r for r in results if r["variant"] == "prior"}
@@ -153,6 +154,8 @@ def targets(results: list) -> list[str]:
     extra = ""
     if r["split"] == "seen" and p is not None:
       extra = f"; prior alone {100 * p['success_rate']:.1f}% (target: at most 70%)"
+    if r["split"] == "unseen":
+      extra = f"; issue 57's 90%: {'met' if r['success_rate'] >= 0.90 else 'not met'}"
     lines.append(f"- {r['split']} ({r['condition']}): hybrid {100 * r['success_rate']:.1f}%, "
                  f"target {100 * goal:.0f}%: {'met' if met else 'not met'}{extra}")
   return lines
@@ -194,7 +197,7 @@ def write(report: dict, workdir: str, cfg) -> None:
   lines += ["", f"Training distribution (PPO): {report['training_distribution']}. "
             f"Demonstrations (the prior's memory): {report['memory_distribution']}."]
   lines += ["", "## What the numbers say", ""] + [f"- {s}" for s in ordering_sentences(results)]
-  lines += ["", "## Targets (issue 5; stated for one H100)", ""] + targets(results)
+  lines += ["", "## Targets (issues 5 and 57; stated for one H100)", ""] + targets(results)
   lines += ["", f"TaMeSo-bot on the real robot (seed 001): {100 * SEED_001_REAL['seen']:.1f}% seen "
             f"(Table 1), {100 * SEED_001_REAL['unseen']:.1f}% unseen (Table 3).", ""]
   if curves:
