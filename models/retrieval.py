@@ -106,13 +106,13 @@ def _pallas_group_minima(q_centred, q_sq, keys, key_sq, group: int, block_q: int
 
 def _smallest(values: jax.Array, count: int, block: int = 32) -> tuple[jax.Array, jax.Array]:
   """The `count` smallest entries of each row of `values` [Q, N], ascending [Q, count], and
-  their columns [Q, count]. Long rows take two small top-ks in place of one over N (on an
-  H200 everything after the selection kernel, this top-k over 31250 columns first, took
-  3.7-8 ms against the kernel's 12): one over
-  the minima of `block`-column blocks, then one over the chosen blocks' columns. The
-  values are exactly a full top-k's: each of the `count` smallest lies in a block whose
-  minimum is among the `count` smallest block minima (ties may name other columns of the
-  same value). Columns past N (padding) hold inf."""
+  their columns [Q, count]. Long rows take two small top-ks in place of one over N: one
+  over the minima of `block`-column blocks, then one over the chosen blocks' columns (on
+  an H200 everything after the selection kernel, this top-k over 31250 columns first,
+  took 3.7-8 ms against the kernel's 12). The values are exactly a full top-k's: each of
+  the `count` smallest lies in a block whose minimum is among the `count` smallest block
+  minima (ties may name other columns of the same value). Columns past N (padding) hold
+  inf."""
   num_queries, n = values.shape
   if n < 8 * block * count:
     neg, cols = jax.lax.top_k(-values, count)
