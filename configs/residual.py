@@ -103,6 +103,9 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
           value_hidden=(256, 256) if gpu else (64, 64),
           init_noise_std=0.3,
           residual_init_scale=0.01,     # std of the last layer's init: residual starts near 0
+          # 0: a fresh start per episode; N > 0: N starts per env drawn once, so that the
+          # training step compiles no reset (mjx_tactile.envs.training)
+          reset_pool=0,
       ),
       # prior: the retrieval prior alone (T; prior_A and prior_TA retrieve on those
       # modalities); ppo: PPO from scratch with no prior (Tactile-RL);

@@ -31,6 +31,29 @@ def test_brax_ppo_trains_with_the_shim(tmp_path):
   assert seen and seen[-1] >= 512
 
 
+@pytest.mark.slow
+def test_brax_ppo_trains_through_the_pooled_auto_reset():
+  """`ppo.reset_pool`'s path: brax PPO with PooledAutoResetWrapper (episodes of 16 steps
+  in 512 env steps, so every env restarts from its pool several times)."""
+  import functools
+
+  from brax import envs
+  from brax.training.agents.ppo import train as ppo
+
+  from mjx_tactile.envs import training
+  brax_compat.install()
+  seen = []
+  ppo.train(environment=envs.get_environment("fast"), num_timesteps=512, episode_length=16,
+            num_envs=8, batch_size=8, num_minibatches=2, unroll_length=4,
+            num_updates_per_batch=1, num_evals=2, seed=0, run_evals=False,
+            log_training_metrics=True,
+            wrap_env_fn=functools.partial(training.wrap_for_training, reset_pool=3),
+            progress_fn=lambda step, metrics: seen.append((step, dict(metrics))))
+  assert seen and seen[-1][0] >= 512
+  losses = [v for _, m in seen for k, v in m.items() if "loss" in k]
+  assert losses and np.isfinite(losses).all()
+
+
 def test_the_shim_is_still_needed():
   # When this fails, jax has device_put_replicated again (or brax fixed its call): delete
   # train/brax_compat.py.

@@ -122,6 +122,10 @@ def test_bad_ppo_sizes_are_refused_naming_the_field():
   cfg.ppo.batch_size = 3
   with pytest.raises(ValueError, match="ppo.batch_size x ppo.num_minibatches"):
     ppo.check(cfg.ppo)
+  cfg = residual_config.get_config()
+  cfg.ppo.reset_pool = -1
+  with pytest.raises(ValueError, match="ppo.reset_pool must be >= 0"):
+    ppo.check(cfg.ppo)
 
 
 def test_ctrl_c_saves_the_latest_params_once():

@@ -54,6 +54,9 @@ def check(ppo: config_dict.ConfigDict) -> None:
   devices = jax.device_count()   # brax pmaps over every local device of every process
   if ppo.num_timesteps <= 0:
     raise ValueError(f"ppo.num_timesteps must be > 0, got {ppo.num_timesteps}")
+  if ppo.reset_pool < 0:
+    raise ValueError(f"ppo.reset_pool must be >= 0 (0: a fresh start per episode), got "
+                     f"{ppo.reset_pool}")
   if ppo.num_envs % devices:
     raise ValueError(f"ppo.num_envs ({ppo.num_envs}) must be a multiple of the {devices} devices")
   if (ppo.batch_size * ppo.num_minibatches) % ppo.num_envs:
@@ -132,7 +135,9 @@ def train(env, cfg: config_dict.ConfigDict, run_dir: str, name: str, fixed: tupl
   try:
     _, params, _ = brax_ppo.train(
         environment=env, num_timesteps=remaining, episode_length=cfg.env.episode_length,
-        wrap_env_fn=training_wrappers.wrap_for_training, num_envs=p.num_envs,
+        wrap_env_fn=functools.partial(training_wrappers.wrap_for_training,
+                                      reset_pool=p.reset_pool),
+        num_envs=p.num_envs,
         batch_size=p.batch_size, num_minibatches=p.num_minibatches,
         unroll_length=p.unroll_length, num_updates_per_batch=p.num_updates_per_batch,
         learning_rate=p.learning_rate, entropy_cost=p.entropy_cost, discounting=p.discounting,

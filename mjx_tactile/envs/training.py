@@ -4,7 +4,8 @@ brax's own AutoResetWrapper restarts a finished env from the state it was first 
 to and keeps the finished episode's `info`. Here every episode is new: a finished env is
 reset with a fresh key (a new hole placement, new noise), and its whole state, `info`
 included, is replaced, except the episode bookkeeping that PPO reads for the finished
-step (truncation, episode metrics).
+step (truncation, episode metrics). `PooledAutoResetWrapper` does the same from starts
+drawn once per env, so that the training step compiles no reset.
 """
 
 import jax
@@ -41,9 +42,62 @@ class FreshAutoResetWrapper(Wrapper):
                            obs=jax.tree.map(pick, fresh.obs, stepped.obs), info=info)
 
 
+POOL_KEYS = ("reset_pool", "reset_next")
+
+
+class PooledAutoResetWrapper(Wrapper):
+  """Batched auto-reset from `pool_size` fresh starts per env, drawn once by `reset`: a
+  finished env takes the next start of its pool, in turn. The step then holds no reset
+  (PegInsertion's holds a full `mjx.forward`): the residual task's training step took
+  41-47 s to trace and compile on CPU with a fresh reset, 24-30 s pooled (NOTES, Session
+  56). Each env sees `pool_size` distinct starts over
+  a run instead of a new one per episode, and the pool's states stay in memory
+  ([B, pool_size] copies of the env state)."""
+
+  def __init__(self, env: Env, pool_size: int):
+    super().__init__(env)
+    if pool_size < 1:
+      raise ValueError(f"ppo.reset_pool must be >= 1 for a pooled reset, got {pool_size}")
+    self.pool_size = pool_size
+
+  def reset(self, rng: jax.Array) -> State:
+    keys = jax.vmap(lambda k: jax.random.split(k, self.pool_size + 1))(rng)   # [B, P + 1, 2]
+    # one reset over all the starts (a second call would compile the reset again)
+    starts = jax.vmap(self.env.reset, in_axes=1, out_axes=1)(keys)           # [B, P + 1, ...]
+    state = jax.tree.map(lambda x: x[:, 0], starts)
+    pool = jax.tree.map(lambda x: x[:, 1:], starts)
+    pool = {"pipeline_state": pool.pipeline_state, "obs": pool.obs,
+            "info": {k: v for k, v in pool.info.items() if k not in KEPT_ON_RESET}}
+    return state.replace(info={**state.info, "reset_pool": pool,
+                               "reset_next": jnp.zeros(rng.shape[:1], jnp.int32)})
+
+  def step(self, state: State, action: jax.Array) -> State:
+    pool, slot = state.info["reset_pool"], state.info["reset_next"] % self.pool_size
+    inner = state.replace(info={k: v for k, v in state.info.items() if k not in POOL_KEYS})
+    stepped = self.env.step(inner, action)
+    done = stepped.done > 0
+    fresh = jax.tree.map(lambda x: jax.vmap(lambda per_env, i: per_env[i])(x, slot), pool)
+
+    def pick(new, old):
+      mask = jnp.reshape(done, done.shape + (1,) * (old.ndim - done.ndim))
+      return jnp.where(mask, new, old)
+
+    info = {k: (v if k in KEPT_ON_RESET else jax.tree.map(pick, fresh["info"][k], v))
+            for k, v in stepped.info.items()}
+    info["reset_pool"] = pool
+    info["reset_next"] = state.info["reset_next"] + done.astype(jnp.int32)
+    return stepped.replace(pipeline_state=jax.tree.map(pick, fresh["pipeline_state"],
+                                                       stepped.pipeline_state),
+                           obs=jax.tree.map(pick, fresh["obs"], stepped.obs), info=info)
+
+
 def wrap_for_training(env: Env, episode_length: int, action_repeat: int = 1,
-                      randomization_fn=None) -> Env:
-  """EpisodeWrapper -> VmapWrapper -> FreshAutoResetWrapper (brax's `wrap_env_fn`)."""
+                      randomization_fn=None, reset_pool: int = 0) -> Env:
+  """EpisodeWrapper -> VmapWrapper -> FreshAutoResetWrapper (brax's `wrap_env_fn`), or
+  PooledAutoResetWrapper with `reset_pool` starts per env when it is > 0."""
   if randomization_fn is not None:
     raise ValueError("randomization_fn is not supported: PegInsertion randomises in reset")
-  return FreshAutoResetWrapper(VmapWrapper(EpisodeWrapper(env, episode_length, action_repeat)))
+  batched = VmapWrapper(EpisodeWrapper(env, episode_length, action_repeat))
+  if reset_pool:
+    return PooledAutoResetWrapper(batched, reset_pool)
+  return FreshAutoResetWrapper(batched)
