@@ -8,12 +8,19 @@ step (truncation, episode metrics). `PooledAutoResetWrapper` does the same from 
 drawn once per env, so that the training step compiles no reset.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State, Wrapper
 from brax.envs.wrappers.training import EpisodeWrapper, VmapWrapper
 
 KEPT_ON_RESET = ("truncation", "episode_done", "episode_metrics")
+
+
+def _where_done(done: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
+  """`new` where the env is done ([B] mask broadcast over `old`'s trailing axes), else `old`."""
+  return jnp.where(jnp.reshape(done, done.shape + (1,) * (old.ndim - done.ndim)), new, old)
 
 
 class FreshAutoResetWrapper(Wrapper):
@@ -30,9 +37,7 @@ class FreshAutoResetWrapper(Wrapper):
     fresh = self.env.reset(split[:, 1])
     done = stepped.done > 0
 
-    def pick(new, old):
-      mask = jnp.reshape(done, done.shape + (1,) * (old.ndim - done.ndim))
-      return jnp.where(mask, new, old)
+    pick = functools.partial(_where_done, done)
 
     info = {k: (v if k in KEPT_ON_RESET else jax.tree.map(pick, fresh.info[k], v))
             for k, v in stepped.info.items() if k != "reset_key"}
@@ -78,9 +83,7 @@ class PooledAutoResetWrapper(Wrapper):
     done = stepped.done > 0
     fresh = jax.tree.map(lambda x: jax.vmap(lambda per_env, i: per_env[i])(x, slot), pool)
 
-    def pick(new, old):
-      mask = jnp.reshape(done, done.shape + (1,) * (old.ndim - done.ndim))
-      return jnp.where(mask, new, old)
+    pick = functools.partial(_where_done, done)
 
     info = {k: (v if k in KEPT_ON_RESET else jax.tree.map(pick, fresh["info"][k], v))
             for k, v in stepped.info.items()}
