@@ -88,6 +88,16 @@ def synthetic_history(env, episodes: int, length: int, rng) -> histories.History
       part=(env.config.scene.part,) * episodes, fps=1 / env.config.ctrl_dt)
 
 
+def _job_state_and_step(name: str, config, sample: dict):
+  """train.vttb's fresh TrainState for model `name` (initialised on `sample`) and its
+  jitted step, as the job builds them."""
+  model = vttb_registry.make_policy_model(name, config.model_config)
+  params = jax.jit(model.init)(jax.random.PRNGKey(0), sample)
+  tx = optax.adam(config.learning_rate)
+  state = vttb_job.TrainState(jnp.zeros((), jnp.int32), params, tx.init(params))
+  return state, vttb_job.make_train_step(name, config.model_config, config.augmentation, tx, 0)
+
+
 def bench_job_loop(env, name: str, size: str, steps: int) -> dict:
   """train.vttb's own training loop (supervised.fit: host batches from recorded arrays,
   augmentation, the loss check, logging) at batch 16: steps/s of a resumed fit of `steps`
@@ -100,11 +110,7 @@ def bench_job_loop(env, name: str, size: str, steps: int) -> dict:
   batch_of = lambda idx: vttb.training_batch(data, idx, history, config.stride,
                                              env.config.camera.max_depth,
                                              config.tactile_max_depth, norm)
-  model = vttb_registry.make_policy_model(name, config.model_config)
-  params = jax.jit(model.init)(jax.random.PRNGKey(0), batch_of(np.arange(2)))
-  tx = optax.adam(config.learning_rate)
-  state = vttb_job.TrainState(jnp.zeros((), jnp.int32), params, tx.init(params))
-  train_step = vttb_job.make_train_step(name, config.model_config, config.augmentation, tx, 0)
+  state, train_step = _job_state_and_step(name, config, batch_of(np.arange(2)))
   with tempfile.TemporaryDirectory() as workdir:
     timings = []
     for total in (1, 1 + steps):
@@ -124,11 +130,7 @@ def bench_job_step(env, name: str, size: str, steps: int) -> dict:
   the job's loop its time is on."""
   config = vttb_config.get_config(size)
   batch = synthetic_batch(env, config.model_config, 16, np.random.default_rng(0))
-  model = vttb_registry.make_policy_model(name, config.model_config)
-  params = jax.jit(model.init)(jax.random.PRNGKey(0), batch)
-  tx = optax.adam(config.learning_rate)
-  state = vttb_job.TrainState(jnp.zeros((), jnp.int32), params, tx.init(params))
-  train_step = vttb_job.make_train_step(name, config.model_config, config.augmentation, tx, 0)
+  state, train_step = _job_state_and_step(name, config, batch)
   t = time.perf_counter()
   for _ in range(2):   # the second call sees the first's output types
     state, loss = train_step(state, batch)

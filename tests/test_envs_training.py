@@ -108,6 +108,6 @@ def test_a_pooled_reset_keeps_a_running_env_and_refuses_an_empty_pool():
   np.testing.assert_array_equal(stepped.info["reset_next"], [1, 0])
   np.testing.assert_array_equal(stepped.pipeline_state[1], state.pipeline_state[1] + 1.0)
   np.testing.assert_array_equal(stepped.pipeline_state[0],
-                                state.info["reset_pool"]["pipeline_state"][0, 0])
+                                state.info["reset_pool"].pipeline_state[0, 0])
   with pytest.raises(ValueError, match="ppo.reset_pool must be >= 1"):
     training.PooledAutoResetWrapper(Counter(), 0)

@@ -23,6 +23,21 @@ def _where_done(done: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
   return jnp.where(jnp.reshape(done, done.shape + (1,) * (old.ndim - done.ndim)), new, old)
 
 
+def _restart_finished(stepped: State, fresh: State) -> State:
+  """`stepped` [B] with every finished env's pipeline state, obs and info taken from
+  `fresh` [B], except the KEPT_ON_RESET info that PPO reads for the finished step."""
+  pick = functools.partial(_where_done, stepped.done > 0)
+  info = {k: (v if k in KEPT_ON_RESET else jax.tree.map(pick, fresh.info[k], v))
+          for k, v in stepped.info.items()}
+  return stepped.replace(pipeline_state=jax.tree.map(pick, fresh.pipeline_state,
+                                                     stepped.pipeline_state),
+                         obs=jax.tree.map(pick, fresh.obs, stepped.obs), info=info)
+
+
+def _without(state: State, keys: tuple[str, ...]) -> State:
+  return state.replace(info={k: v for k, v in state.info.items() if k not in keys})
+
+
 class FreshAutoResetWrapper(Wrapper):
   """Batched auto-reset with a fresh episode per reset (wraps a VmapWrapper)."""
 
@@ -34,17 +49,9 @@ class FreshAutoResetWrapper(Wrapper):
   def step(self, state: State, action: jax.Array) -> State:
     stepped = self.env.step(state, action)
     split = jax.vmap(jax.random.split)(stepped.info["reset_key"])
-    fresh = self.env.reset(split[:, 1])
-    done = stepped.done > 0
-
-    pick = functools.partial(_where_done, done)
-
-    info = {k: (v if k in KEPT_ON_RESET else jax.tree.map(pick, fresh.info[k], v))
-            for k, v in stepped.info.items() if k != "reset_key"}
-    info["reset_key"] = split[:, 0]
-    return stepped.replace(pipeline_state=jax.tree.map(pick, fresh.pipeline_state,
-                                                       stepped.pipeline_state),
-                           obs=jax.tree.map(pick, fresh.obs, stepped.obs), info=info)
+    restarted = _restart_finished(_without(stepped, ("reset_key",)),
+                                  self.env.reset(split[:, 1]))
+    return restarted.replace(info={**restarted.info, "reset_key": split[:, 0]})
 
 
 POOL_KEYS = ("reset_pool", "reset_next")
@@ -55,9 +62,9 @@ class PooledAutoResetWrapper(Wrapper):
   finished env takes the next start of its pool, in turn. The step then holds no reset
   (PegInsertion's holds a full `mjx.forward`): the residual task's training step took
   41-47 s to trace and compile on CPU with a fresh reset, 24-30 s pooled (NOTES, Session
-  56). Each env sees `pool_size` distinct starts over
-  a run instead of a new one per episode, and the pool's states stay in memory
-  ([B, pool_size] copies of the env state)."""
+  56). Each env sees `pool_size` distinct starts over a run instead of a new one per
+  episode, and the pool's states stay in memory ([B, pool_size] copies of the env
+  state)."""
 
   def __init__(self, env: Env, pool_size: int):
     super().__init__(env)
@@ -70,28 +77,18 @@ class PooledAutoResetWrapper(Wrapper):
     # one reset over all the starts (a second call would compile the reset again)
     starts = jax.vmap(self.env.reset, in_axes=1, out_axes=1)(keys)           # [B, P + 1, ...]
     state = jax.tree.map(lambda x: x[:, 0], starts)
-    pool = jax.tree.map(lambda x: x[:, 1:], starts)
-    pool = {"pipeline_state": pool.pipeline_state, "obs": pool.obs,
-            "info": {k: v for k, v in pool.info.items() if k not in KEPT_ON_RESET}}
-    return state.replace(info={**state.info, "reset_pool": pool,
+    return state.replace(info={**state.info,
+                               "reset_pool": jax.tree.map(lambda x: x[:, 1:], starts),
                                "reset_next": jnp.zeros(rng.shape[:1], jnp.int32)})
 
   def step(self, state: State, action: jax.Array) -> State:
-    pool, slot = state.info["reset_pool"], state.info["reset_next"] % self.pool_size
-    inner = state.replace(info={k: v for k, v in state.info.items() if k not in POOL_KEYS})
-    stepped = self.env.step(inner, action)
-    done = stepped.done > 0
+    pool, taken = state.info["reset_pool"], state.info["reset_next"]
+    stepped = self.env.step(_without(state, POOL_KEYS), action)
+    slot = taken % self.pool_size
     fresh = jax.tree.map(lambda x: jax.vmap(lambda per_env, i: per_env[i])(x, slot), pool)
-
-    pick = functools.partial(_where_done, done)
-
-    info = {k: (v if k in KEPT_ON_RESET else jax.tree.map(pick, fresh["info"][k], v))
-            for k, v in stepped.info.items()}
-    info["reset_pool"] = pool
-    info["reset_next"] = state.info["reset_next"] + done.astype(jnp.int32)
-    return stepped.replace(pipeline_state=jax.tree.map(pick, fresh["pipeline_state"],
-                                                       stepped.pipeline_state),
-                           obs=jax.tree.map(pick, fresh["obs"], stepped.obs), info=info)
+    restarted = _restart_finished(stepped, fresh)
+    return restarted.replace(info={**restarted.info, "reset_pool": pool,
+                                   "reset_next": taken + (stepped.done > 0).astype(jnp.int32)})
 
 
 def wrap_for_training(env: Env, episode_length: int, action_repeat: int = 1,
