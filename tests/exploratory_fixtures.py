@@ -32,3 +32,57 @@ def tiny_config(workdir: str, **overrides):
   config.fig6.update(depths=(1, 2, 4))
   config.update(**overrides)
   return config
+
+
+def synthetic_rollouts(monkeypatch, motions=("press_tilt",)) -> None:
+  """Makes `mjx_tactile.demos.generate` record ExploratoryInsertion episodes of `motions`
+  from synthetic rollouts instead of compiling the env (about a minute per motion on 2
+  cores): arrays of the real rollout's shapes (`jax.eval_shape` of it), every episode a
+  full sample whose forces carry its (dY, dZ) offset. Other motions roll out in the env;
+  recording, writing and loading stay the real ones."""
+  import dataclasses
+
+  import jax
+
+  from mjx_tactile.datasets import sources
+  from mjx_tactile.experts import exploratory
+
+  real = sources.SOURCES["ExploratoryInsertion"]
+
+  class Run:
+    def __new__(cls, env, cfg, steps):
+      if cfg.motion not in motions:
+        return real.make_run(env, cfg, steps)
+      return super().__new__(cls)
+
+    def __init__(self, env, cfg, steps):
+      self.shapes = jax.eval_shape(exploratory.make_run(env, cfg, steps),
+                                   exploratory.episode_keys(0, 0, 1))
+      self.cfg, self.steps = cfg, steps
+
+    def lower(self, keys):
+      del keys
+      return self
+
+    def compile(self):
+      return self.rollout
+
+    def rollout(self, keys):
+      batch = keys.shape[0]
+      rng = np.random.default_rng(np.asarray(jax.random.key_data(keys)).ravel())
+      shaped = lambda s: rng.normal(0.0, 0.01, (s.shape[0], batch, *s.shape[2:])).astype(s.dtype)
+      obs = {k: shaped(s) for k, s in self.shapes.obs.items()}
+      label = rng.uniform(-10.0, 10.0, (batch, 2))
+      obs["tactile"][..., 0] += label[None, :, None, None, 0] * 0.1   # [T, B, 2, N, 3]
+      obs["tactile"][..., 1] += label[None, :, None, None, 1] * 0.1
+      collision = np.full(batch, self.cfg.settle_steps + 1, np.int32)
+      return exploratory.Demonstrations(
+          obs=obs, action=shaped(self.shapes.action),
+          phase=np.zeros((self.steps, batch), np.int32),
+          length=collision + self.cfg.sample_steps, collision_step=collision,
+          baseline_step=np.full(batch, self.cfg.settle_steps - 1, np.int32),
+          slipped=np.zeros(batch, bool), success=np.ones(batch, bool), label=label,
+          direction=rng.integers(0, 36, batch).astype(np.int32), hole_pos=np.zeros((batch, 3)))
+
+  monkeypatch.setitem(sources.SOURCES, "ExploratoryInsertion",
+                      dataclasses.replace(real, make_run=Run))

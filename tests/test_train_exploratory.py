@@ -299,11 +299,13 @@ def test_receptive_area_that_does_not_help_fails_plainly():
 
 
 @pytest.mark.slow
-def test_the_cli_trains_table_one_on_a_generated_dataset_and_resumes(tmp_path):
-  """Both motions recorded in the ExploratoryInsertion env (one shape, 24-step clips: one
-  env compile per motion, about a minute each on 2 cores), Table I trained by the CLI,
-  then the same command again: every run finished, only re-reported."""
+def test_the_cli_trains_table_one_on_a_generated_dataset_and_resumes(tmp_path, monkeypatch):
+  """Both motions' datasets written by `exploration.generate` (one shape, 24-step clips):
+  pressing rolled out in the env (a minute's compile on 2 cores), press-and-tilt from
+  synthetic rollouts of the env's shapes (test_exploratory_insertion rolls it out). Table
+  I trained by the CLI, then the same command again: every run finished, only re-reported."""
   from mjx_tactile.datasets import exploration
+  fx.synthetic_rollouts(monkeypatch)
   data = str(tmp_path / "data")
   exploration.generate(data, 8, estimation.MOTIONS, ("cube",), batch=8, seed=0, overrides={},
                        expert_overrides={"sample_steps": 24, "press_max_steps": 8,
