@@ -29,11 +29,25 @@ TINY_ENV = {"ctrl_dt": 0.02, "episode_length": 40}
 ENV_STEP_FIXTURES = {"env", "jit_reset", "jit_step"}
 
 
+# The slowest modules, slowest first (full suite's --durations, 2026-12-24, summed per
+# module, 100-300 s each). `--dist loadscope` hands the two workers whole modules in
+# collection order: started first, they cannot be the last module of one worker while the
+# other idles. The other modules follow in their own order.
+SLOWEST_MODULES = (
+    "test_train_ppo", "test_train_act", "test_train_vttb", "test_demos",
+    "test_envs_peg_insertion", "test_train_exploratory", "test_demos_interruption",
+    "test_zip_tie", "test_velcro", "test_peg_blowup", "test_teleoperation",
+    "test_exploratory_insertion", "test_exploratory_online", "test_contour_wipe",
+    "test_train_eval_retrieval", "test_envs_residual_wrapper")
+
+
 def pytest_collection_modifyitems(config, items):
   del config
   for item in items:
     if ENV_STEP_FIXTURES & set(getattr(item, "fixturenames", ())):
       item.add_marker(pytest.mark.slow)
+  rank = {name: i for i, name in enumerate(SLOWEST_MODULES)}
+  items.sort(key=lambda item: rank.get(item.path.stem, len(rank)))   # stable
 
 
 @pytest.fixture(scope="session")
