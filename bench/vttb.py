@@ -165,7 +165,8 @@ def bench_closed_loop(env, model_config, envs: int) -> dict:
 
 def main(argv=None):
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument("--envs", type=int, default=1024, help="MJX envs for env steps/s")
+  parser.add_argument("--envs", type=int, default=1024,
+                      help="MJX envs for env steps/s; 0 skips the env (and C MuJoCo) timing")
   parser.add_argument("--steps", type=int, default=10, help="env steps per timing")
   parser.add_argument("--size", choices=("gpu", "cpu"), default="gpu")
   parser.add_argument("--models", nargs="*", default=list(vttb_registry.MODELS))
@@ -182,10 +183,11 @@ def main(argv=None):
   print(f"device: {env_speed._device()}; ContourWipe ({env.config.scene.part}), tool camera "
         f"{cam.width}x{cam.height}, pad {env.observation_size['tactile']}, ctrl_dt "
         f"{env.config.ctrl_dt} s", flush=True)
-  rate, compile_s = env_speed.mjx_steps_per_second(env, args.envs, args.steps)
-  print(f"MJX B={args.envs}: {rate:,.0f} env steps/s with camera and pad "
-        f"(compile {compile_s:.0f} s)", flush=True)
-  if args.c_envs:
+  if args.envs:
+    rate, compile_s = env_speed.mjx_steps_per_second(env, args.envs, args.steps)
+    print(f"MJX B={args.envs}: {rate:,.0f} env steps/s with camera and pad "
+          f"(compile {compile_s:.0f} s)", flush=True)
+  if args.c_envs and args.envs:
     rate_c, procs = env_speed.c_steps_per_second("ContourWipe", {}, args.c_envs, args.c_steps)
     print(f"C MuJoCo + Renderer, {procs} processes, {args.c_envs} envs: {rate_c:,.0f} env "
           f"steps/s (MJX {rate / rate_c:.2f}x)", flush=True)
