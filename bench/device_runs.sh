@@ -46,7 +46,7 @@ case "$1" in
               # and 5, Gaussian and trajectory (near-tie) memories, recall against float64
     # (selection pallas: the fused kernel of models/knn_kernel.py)
     timeout ${KNN_TIMEOUT:-400} python3 -m bench.retrieval --keys ${KNN_KEYS:-100000 1000000} \
-      --k 1 5 --selection xla pallas --no-faiss --encoder-steps 0 --kernel-configs \
+      --k 1 5 --selection xla pallas --no-faiss --encoder-steps 0 --reselection --kernel-configs \
       128x128x32:4 128x128x64:4 128x256x32:8 256x128x32:8 64x256x32:4 2>&1 | grep -v Warning \
       | tee "$OUT/knn.txt" ;;
   residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant)

@@ -61,6 +61,20 @@ def bench_jax(keys: np.ndarray, queries: np.ndarray, chunk: int, k: int, selecti
   return seconds, fast_seconds, matmul_seconds, np.asarray(idx), int(uncertified)
 
 
+def bench_reselection(keys: np.ndarray, queries: np.ndarray, chunk: int, k: int, group: int,
+                      fallback_batch: int = 32) -> float:
+  """Seconds of one round of knn's second pass without its loop: the float32 re-selection
+  (selection and exact stages, the certificate) of `fallback_batch` queries over every
+  key, as `knn_with_stats` runs it (`models.retrieval` internals, for where its time goes)."""
+  memory = retrieval._prepare(jax.device_put(keys), chunk, group, None, "xla")
+  fallback = retrieval._fallback_memory(memory, fallback_batch)
+  q = jax.device_put(queries[:fallback_batch])
+  f = jax.jit(lambda q: retrieval._select_certified(q, fallback, k, None, "f32", "xla"))
+  for _ in range(2):
+    jax.block_until_ready(f(q))
+  return _best_of(lambda: jax.block_until_ready(f(q)))
+
+
 def bench_kernel(keys: np.ndarray, queries: np.ndarray, group: int, config: str) -> float:
   """Seconds of `knn_kernel.group_minima` alone at `config` "BQxBKxBD:warps" (the fused
   selection kernel's tile; a GPU's Triton only)."""
@@ -178,6 +192,9 @@ def main(argv=None):
   parser.add_argument("--kernel-configs", nargs="*", default=[],
                       help="time the fused selection kernel alone at these tiles, "
                            "BQxBKxBD:warps (e.g. 128x128x32:8), beside the matmul")
+  parser.add_argument("--reselection", action="store_true",
+                      help="also time one float32 re-selection of 32 queries (a second-pass "
+                           "round without its loop) per memory and k")
   parser.add_argument("--recall-queries", type=int, default=256,
                       help="queries checked against float64 brute force")
   parser.add_argument("--no-faiss", action="store_true")
@@ -216,6 +233,10 @@ def main(argv=None):
             line += (f" | faiss IndexFlatL2 {flat_qps:,.0f} q/s | faiss HNSW {hnsw_qps:,.0f} "
                      f"q/s, recall@1 {recall_h:.3f}, build {build:.0f} s")
         print(line, flush=True)
+      for k in args.k if args.reselection else ():
+        reselect = bench_reselection(keys, queries, args.chunk, k, args.group)
+        print(f"{kind} M={m:>9,} k={k} second pass, one float32 re-selection of 32 queries "
+              f"(no loop): {1e3 * reselect:.2f} ms", flush=True)
       for config in args.kernel_configs:
         try:
           kernel_seconds = bench_kernel(keys, queries, args.group or 32, config)

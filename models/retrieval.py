@@ -261,6 +261,16 @@ def _select_certified(queries, memory: _Memory, k, extra_groups, matmul, selecti
   return exact_sq, idx, pending, finite
 
 
+def _fallback_memory(memory: _Memory, fallback_batch: int) -> _Memory:
+  """`memory` for the second pass's `fallback_batch` queries: the keys in far fewer,
+  larger chunks ([F, chunk] distances at most 2^25 floats), since each chunk of the scan
+  is a handful of small kernels whatever its size."""
+  chunks = memory.padded.shape[0] // memory.chunk
+  per_scan = max(1, min(chunks, 2 ** 25 // (fallback_batch * memory.chunk)))
+  per_scan = max(j for j in range(1, per_scan + 1) if chunks % j == 0)
+  return memory._replace(chunk=memory.chunk * per_scan)
+
+
 def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | None = None,
                    group: int | None = None, extra_groups: int | None = None,
                    matmul: str = "auto", fallback_batch: int = 32,
@@ -280,12 +290,7 @@ def knn_with_stats(queries: jax.Array, keys: jax.Array, k: int, chunk: int | Non
                                                      selection)
   valid = memory.valid
   block = max(256, 2 ** 25 // (fallback_batch * keys.shape[1]))
-  # the second pass's few queries take the keys in far fewer, larger chunks ([F, chunk]
-  # distances at most 2^25 floats): each chunk of the scan is a handful of small kernels
-  chunks = memory.padded.shape[0] // memory.chunk
-  per_scan = max(1, min(chunks, 2 ** 25 // (fallback_batch * memory.chunk)))
-  per_scan = max(j for j in range(1, per_scan + 1) if chunks % j == 0)
-  fallback_memory = memory._replace(chunk=memory.chunk * per_scan)
+  fallback_memory = _fallback_memory(memory, fallback_batch)
 
   def uncertified(state):
     return jnp.any(state[2])
