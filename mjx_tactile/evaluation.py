@@ -79,6 +79,26 @@ def make_evaluator(reset_fn: Callable, step_fn: Callable, policy_fn: Callable,
   return jax.jit(run)
 
 
+def _signature(args) -> tuple:
+  leaves, tree = jax.tree.flatten(args)
+  return tree, tuple((tuple(getattr(x, "shape", np.shape(x))),
+                      np.dtype(getattr(x, "dtype", None) or np.result_type(x)),
+                      bool(getattr(x, "weak_type", False))) for x in leaves)
+
+
+def precompiled(jitted, *example):
+  """`jitted` compiled ahead of time for arguments like `example` (arrays or
+  jax.ShapeDtypeStruct), as a callable: arguments of that signature (tree, shapes,
+  dtypes, weak types) run the compiled program, any others go to `jitted` (which compiles
+  for them). Compiling releases the GIL, so a thread can do it while another trains."""
+  compiled = jitted.lower(*example).compile()
+  signature = _signature(example)
+
+  def call(*args):
+    return compiled(*args) if _signature(args) == signature else jitted(*args)
+  return call
+
+
 def evaluate(evaluator, params, reset_args, keys: jax.Array, batch: int) -> dict:
   """`evaluator` over `keys` [E] in batches of min(`batch`, E); per-episode metrics
   concatenated as NumPy arrays [E]. One compile: a short last batch is filled with the

@@ -116,3 +116,17 @@ def test_a_stateful_policy_carries_its_state_and_freezes_with_the_episode():
   assert first[0] == 0.0 and out["safety_stop"][0]
   np.testing.assert_allclose(out["time_to_insert"], [2.0])      # x = 3 at step 2
   np.testing.assert_allclose(out["peak_force"], [3.0])
+
+
+def test_precompiled_runs_its_signature_without_compiling_and_sends_others_to_jit():
+  jitted = jax.jit(lambda params, args, keys: {"y": params["w"] * args[0] + keys.sum()})
+  params, args = {"w": jnp.arange(3.0)}, (np.float32(2.0),)
+  run = evaluation.precompiled(jitted, params, args, jnp.ones(4))
+  got = run({"w": jnp.array([1.0, 2.0, 3.0])}, (np.float32(0.5),), np.full(4, 2.0, np.float32))
+  np.testing.assert_allclose(got["y"], [8.5, 9.0, 9.5])   # 0.5 w + 8, by hand
+  assert jitted._cache_size() == 0                        # the ahead-of-time program ran
+  other = run({"w": jnp.array([1.0, 2.0, 3.0])}, (np.float32(0.5),), np.full(2, 2.0, np.float32))
+  np.testing.assert_allclose(other["y"], [4.5, 5.0, 5.5])  # another batch: jit compiles it
+  assert jitted._cache_size() == 1
+  run(params, (np.float32(2.0),), jnp.full(4, 1.0))        # a weak-typed array: jit too
+  assert jitted._cache_size() == 2

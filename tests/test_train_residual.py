@@ -128,3 +128,52 @@ def test_every_job_cli_prints_a_missing_dataset_as_one_line(tmp_path, job, confi
   errors = [line for line in out.stderr.splitlines() if line.startswith(f"[{name}] error:")]
   assert len(errors) == 1 and str(tmp_path / "none") in errors[0]
   assert "python -m mjx_tactile.demos" in errors[0] and "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize("fails", [False, True])
+def test_evaluators_compile_in_a_thread_beside_ppo_and_its_error_is_raised(tmp_path,
+                                                                          monkeypatch, fails):
+  """compile_during_ppo: the evaluators compile in another thread while PPO trains; run
+  waits for them before it first clears JAX's caches and hands them to evaluate_all, and
+  an error of that thread is raised in the main one."""
+  import threading
+  cfg = residual_config.get_config()
+  cfg.workdir = str(tmp_path)
+  cfg.variants = ("prior", "residual_task", "residual_hybrid")
+  cfg.evaluation.compile_during_ppo = True
+  calls, compiled, threads = [], threading.Event(), []
+  monkeypatch.setattr(residual.peg_memory, "ensure_demos", lambda *a, **k: "cmd")
+  monkeypatch.setattr(residual.peg_memory, "build_prior", lambda *a, **k: None)
+  monkeypatch.setattr(residual.task, "env_for_variant", lambda *a, **k: None)
+  monkeypatch.setattr(residual.residual_evaluation, "scene_evaluators",
+                      lambda cfg, variants, priors: ["scene"])
+
+  def compile_scene_evaluators(cfg, scenes):
+    threads.append(threading.current_thread())
+    compiled.wait(10)   # still compiling while PPO trains
+    if fails:
+      raise MemoryError("compiling the evaluator")
+    calls.append("compiled")
+    return 1.0
+  monkeypatch.setattr(residual.residual_evaluation, "compile_scene_evaluators",
+                      compile_scene_evaluators)
+
+  def train(env, cfg, run_dir, name, *a, **k):
+    calls.append(name)
+    compiled.set()
+    return {"variant": name}
+  monkeypatch.setattr(residual.ppo, "train", train)
+  monkeypatch.setattr(residual.jax, "clear_caches", lambda: calls.append("clear"))
+  monkeypatch.setattr(residual.residual_evaluation, "evaluate_all",
+                      lambda *a, **k: calls.append(("evaluate", a[-1])) or {"results": [],
+                                                                          "video": None})
+  monkeypatch.setattr(residual.residual_report, "write", lambda *a, **k: None)
+  if fails:
+    with pytest.raises(MemoryError, match="compiling the evaluator"):
+      residual.run(cfg, progress=False)
+    assert calls == ["residual_task"]
+  else:
+    residual.run(cfg, progress=False)
+    assert calls == ["residual_task", "compiled", "clear", "residual_hybrid", "clear",
+                     ("evaluate", ["scene"])]
+  assert threads[0] is not threading.main_thread()

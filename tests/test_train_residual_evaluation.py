@@ -94,3 +94,46 @@ def test_an_unseen_condition_inside_the_training_distribution_is_refused():
                             "randomization.grasp_misalignment_max": np.deg2rad(4.0)},)
   with pytest.raises(ValueError, match="misalign up to 4 deg"):
     residual_evaluation.check_unseen_outside_training(gpu)
+
+
+def test_evaluators_compiled_ahead_give_the_same_rows_without_compiling(tmp_path, monkeypatch):
+  """compile_scene_evaluators (what a thread runs beside PPO) leaves evaluate_all nothing to
+  compile, and its rows equal those of the evaluators compiled on first call."""
+  import jax
+  import jax.numpy as jnp
+  cfg = residual_config.get_config()
+  cfg.evaluation.episodes, cfg.evaluation.batch = 6, 4   # a padded last batch
+  cfg.evaluation.seen = ({"scene.peg_size": 0.02},)
+  cfg.evaluation.unseen = ({"scene.peg_size": 0.02, "randomization.hole_tilt_max": 0.05},)
+  cfg.video.episodes = 0
+
+  class Scene:
+    def randomization_values(self):
+      return {"tilt": 0.0}
+  monkeypatch.setattr(residual_evaluation.envs, "make", lambda *a, **k: Scene())
+  monkeypatch.setattr(residual_evaluation.task, "env_for_variant", lambda *a, **k: "env")
+  monkeypatch.setattr(residual_evaluation.ppo, "init_params",
+                      lambda ppo, env, seed: (None, {"w": jnp.ones(2)}))
+  jitted = []
+
+  def make_evaluator(env, net, episode_length, ctrl_dt, record):
+    def evaluate(params, args, keys):
+      alpha, gain, scale, randomization = args
+      draw = jax.vmap(lambda k: jax.random.uniform(k))(keys)     # [E] per-episode
+      success = draw < 0.5 + 0.1 * gain + randomization["tilt"] + params["w"][0] - 1.0
+      return {"success": success, "time_to_insert": draw, "peak_force": draw + alpha,
+              "safety_stop": draw > 0.9, "blowup": draw > 2.0}
+    jitted.append(jax.jit(evaluate))
+    return jitted[-1]
+  monkeypatch.setattr(residual_evaluation, "make_evaluator", make_evaluator)
+  plain = residual_evaluation.evaluate_all(cfg, ["prior"], {"T": None}, str(tmp_path),
+                                           progress=False)
+  assert [f._cache_size() for f in jitted] == [1]   # one scene group: both conditions
+  jitted.clear()
+  scenes = residual_evaluation.scene_evaluators(cfg, ["prior"], {"T": None})
+  assert residual_evaluation.compile_scene_evaluators(cfg, scenes) > 0
+  ahead = residual_evaluation.evaluate_all(cfg, ["prior"], {"T": None}, str(tmp_path),
+                                           progress=False, scenes=scenes)
+  assert [f._cache_size() for f in jitted] == [0]
+  assert ahead == plain
+  assert [r["episodes"] for r in ahead["results"]] == [6, 6]

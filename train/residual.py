@@ -15,6 +15,7 @@ checkpoints; finished variants are not retrained.
 
 import os
 import sys
+import threading
 import time
 
 from core import headless_gl
@@ -44,6 +45,30 @@ _RESUME = flags.DEFINE_bool("resume", False,
                             "continue the PPO runs in workdir from their checkpoints")
 
 
+class _Background(threading.Thread):
+  """`fn(*args)` in a thread; its result or exception is kept for `_finish`."""
+
+  def __init__(self, fn, *args):
+    super().__init__(daemon=True)
+    self.fn, self.args, self.result, self.error = fn, args, None, None
+    self.start()
+
+  def run(self):
+    try:
+      self.result = self.fn(*self.args)
+    except BaseException as e:   # re-raised in the main thread by _finish
+      self.error = e
+
+
+def _finish(compiling: _Background) -> None:
+  t0 = time.perf_counter()
+  compiling.join()
+  if compiling.error is not None:
+    raise compiling.error
+  print(f"[residual] evaluators compiled beside PPO in {compiling.result:.0f} s "
+        f"(waited {time.perf_counter() - t0:.0f} s for them after PPO)")
+
+
 def run(cfg: config_dict.ConfigDict, resume: bool = False, progress: bool = True) -> dict:
   """The whole pipeline; returns the report's data."""
   t_start = time.perf_counter()
@@ -61,6 +86,10 @@ def run(cfg: config_dict.ConfigDict, resume: bool = False, progress: bool = True
   for modality in sorted({v.modality for v in variants.values()}):
     with stage("residual", "retrieval prior"):
       priors[modality] = peg_memory.build_prior(cfg, base, modality, command)
+  scenes, compiling = None, None
+  if cfg.evaluation.compile_during_ppo:
+    scenes = residual_evaluation.scene_evaluators(cfg, list(variants), priors)
+    compiling = _Background(residual_evaluation.compile_scene_evaluators, cfg, scenes)
   summaries = []
   for name, v in variants.items():
     if v.kind == "prior":
@@ -69,12 +98,18 @@ def run(cfg: config_dict.ConfigDict, resume: bool = False, progress: bool = True
     with stage("residual", f"PPO {name}"):
       summaries.append(ppo.train(env, cfg, os.path.join(workdir, "variants", name), name,
                                  FIXED_KEYS, resume, progress))
+    if compiling is not None:   # before clearing the caches under the compiling thread
+      _finish(compiling)
+      compiling = None
     # XLA:CPU maps every compiled executable into the process; seven variants' PPO
     # programs exceeded Linux's default 65,530 mappings (LLVM "Cannot allocate memory").
     # Nothing compiled for one variant is reused by the next.
     jax.clear_caches()
+  if compiling is not None:
+    _finish(compiling)
   with stage("residual", "evaluation"):
-    evaluation = residual_evaluation.evaluate_all(cfg, list(variants), priors, workdir, progress)
+    evaluation = residual_evaluation.evaluate_all(cfg, list(variants), priors, workdir, progress,
+                                                  scenes)
   report = {"config": cfg.to_dict(), "training": summaries, **evaluation,
             "training_distribution": residual_evaluation.training_distribution(training),
             # mjx_tactile.demos records with PegInsertion's defaults

@@ -4,8 +4,10 @@ differ only in runtime randomization (hole offset, tilt, grasp misalignment) sha
 compiled evaluator per scene and modality; the prior alone, residuals and PPO from
 scratch share it too (alpha, prior gain and policy scale are runtime values)."""
 
+import dataclasses
 import math
 import os
+import time
 
 import jax
 import jax.numpy as jnp
@@ -170,55 +172,105 @@ def variant_params(cfg, name: str, variant: task.Variant, env, base, priors: dic
   return ppo.load_params(cfg.ppo, env, run_dir, cfg.seed)[1], cfg.task.alpha, 1.0, 1.0
 
 
-def evaluate_all(cfg, variants: list[str], priors: dict, workdir: str,
-                 progress: bool = True) -> dict:
-  """Every variant on every seen and unseen condition; `priors` maps modality ->
-  `tasks.residual_insertion.Prior`. Rows are logged as they finish, so a run cut short
-  keeps them."""
-  ev = cfg.evaluation
-  parsed = {v: task.Variant.parse(v) for v in variants}
-  results = []
-  conditions = ([("seen", dict(c)) for c in ev.seen] + [("unseen", dict(c)) for c in ev.unseen])
+@dataclasses.dataclass
+class SceneEvaluator:
+  """One scene group's compiled evaluator for one modality, and what runs on it."""
+  runs: list            # (split, condition, randomization values) of the group
+  modality: str
+  env: object           # the residual task env of that scene and modality
+  base: object          # its PegInsertion
+  net: object
+  fresh: object         # freshly initialised params (the prior's, and the signature's)
+  record: int           # episodes whose trajectories are kept for the video
+  evaluator: object     # make_evaluator's jitted run, or `precompiled` of it
+
+
+def scene_evaluators(cfg, variants: list[str], priors: dict) -> list[SceneEvaluator]:
+  """Every (scene group, modality) evaluator that evaluate_all runs, in its order, not yet
+  compiled. The video records the first seen group of the first modality with a residual
+  variant (and of every modality before it)."""
+  parsed = [task.Variant.parse(v) for v in variants]
+  conditions = ([("seen", dict(c)) for c in cfg.evaluation.seen]
+                + [("unseen", dict(c)) for c in cfg.evaluation.unseen])
   # in the order the variants name them: the video shows the first residual of the list
-  modalities = list(dict.fromkeys(p.modality for p in parsed.values()))
-  keys = jax.random.split(jax.random.PRNGKey(cfg.seed + 10_000), ev.episodes)
-  bar = tqdm(total=len(conditions) * len(variants), desc="evaluation", unit="run",
-             disable=not progress)
-  video = None
+  modalities = list(dict.fromkeys(p.modality for p in parsed))
+  scenes, video_taken = [], False
   for group in evaluation.scene_groups(conditions, RUNTIME_RANDOMIZATION):
     # each condition's own env validates its values (its scene equals the group's)
     runs = [(split, condition, runtime_values(env_overrides(cfg, condition)))
             for split, condition in group]
+    has_seen = any(split == "seen" for split, _ in group)
     for modality in modalities:
       needs_audio = modality in ("A", "T+A")
       base = envs.make("PegInsertion", **env_overrides(cfg, group[0][1], needs_audio))
       env = task.env_for_variant(base, cfg.task, task.Variant("residual", "task", modality),
                                  priors[modality])
       net, fresh = ppo.init_params(cfg.ppo, env, cfg.seed)
-      record = cfg.video.episodes if video is None and any(s == "seen" for s, _ in group) else 0
-      evaluator = make_evaluator(env, net, cfg.env.episode_length, cfg.env.ctrl_dt, record)
-      for split, condition, randomization in runs:
-        for name, v in parsed.items():
-          if v.modality != modality:
-            continue
-          params, alpha, gain, scale = variant_params(cfg, name, v, env, base, priors, fresh,
-                                                      workdir)
-          args = (np.float32(alpha), np.float32(gain), np.float32(scale), randomization)
-          params = strong_types(params)
-          if record:
-            outs = []
-            for first in range(0, ev.episodes, ev.batch):
-              out, traj = evaluator(params, args, keys[first:first + ev.batch])
-              if v.kind == "residual" and video is None and split == "seen":
-                video = {"variant": name, "condition": condition_name(condition),
-                         "traj": jax.device_get(traj), "overrides": env_overrides(cfg, condition)}
-              outs.append(jax.device_get(out))
-            merged = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
-          else:
-            merged = evaluation.evaluate(evaluator, params, args, keys, ev.batch)
-          results.append({"variant": name, "split": split, "condition": condition_name(condition),
-                          **evaluation.summarise(merged)})
-          tqdm.write(residual_report.result_line(results[-1]))
-          bar.update(1)
+      record = cfg.video.episodes if has_seen and not video_taken else 0
+      if record and any(v.kind == "residual" and v.modality == modality for v in parsed):
+        video_taken = True
+      scenes.append(SceneEvaluator(runs, modality, env, base, net, fresh, record,
+                                   make_evaluator(env, net, cfg.env.episode_length,
+                                                  cfg.env.ctrl_dt, record)))
+  return scenes
+
+
+def evaluation_keys(cfg) -> jax.Array:
+  """[episodes] the episode keys every variant and condition is evaluated on."""
+  return jax.random.split(jax.random.PRNGKey(cfg.seed + 10_000), cfg.evaluation.episodes)
+
+
+def compile_scene_evaluators(cfg, scenes: list[SceneEvaluator]) -> float:
+  """Compiles every scene's evaluator ahead of time for the evaluation's batch (in place),
+  so that evaluate_all then runs without compiling; returns the seconds it took. XLA
+  compiles without the GIL: a thread can do this while PPO trains."""
+  t0 = time.perf_counter()
+  keys = evaluation_keys(cfg)[:max(1, min(cfg.evaluation.batch, cfg.evaluation.episodes))]
+  for scene in scenes:
+    args = (np.float32(0.0), np.float32(0.0), np.float32(0.0), scene.runs[0][2])
+    scene.evaluator = evaluation.precompiled(scene.evaluator, strong_types(scene.fresh),
+                                             args, keys)
+  return time.perf_counter() - t0
+
+
+def evaluate_all(cfg, variants: list[str], priors: dict, workdir: str,
+                 progress: bool = True, scenes: list[SceneEvaluator] | None = None) -> dict:
+  """Every variant on every seen and unseen condition; `priors` maps modality ->
+  `tasks.residual_insertion.Prior`; `scenes` are scene_evaluators' (perhaps compiled
+  already), made here if not given. Rows are logged as they finish, so a run cut short
+  keeps them."""
+  ev = cfg.evaluation
+  parsed = {v: task.Variant.parse(v) for v in variants}
+  results = []
+  conditions = ([("seen", dict(c)) for c in ev.seen] + [("unseen", dict(c)) for c in ev.unseen])
+  keys = evaluation_keys(cfg)
+  scenes = scene_evaluators(cfg, variants, priors) if scenes is None else scenes
+  bar = tqdm(total=len(conditions) * len(variants), desc="evaluation", unit="run",
+             disable=not progress)
+  video = None
+  for scene in scenes:
+    for split, condition, randomization in scene.runs:
+      for name, v in parsed.items():
+        if v.modality != scene.modality:
+          continue
+        params, alpha, gain, scale = variant_params(cfg, name, v, scene.env, scene.base, priors,
+                                                    scene.fresh, workdir)
+        args = (np.float32(alpha), np.float32(gain), np.float32(scale), randomization)
+        params = strong_types(params)
+        if scene.record:
+          outs = []
+          for first in range(0, ev.episodes, ev.batch):
+            out, traj = scene.evaluator(params, args, keys[first:first + ev.batch])
+            if v.kind == "residual" and video is None and split == "seen":
+              video = {"variant": name, "condition": condition_name(condition),
+                       "traj": jax.device_get(traj), "overrides": env_overrides(cfg, condition)}
+            outs.append(jax.device_get(out))
+          merged = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+        else:
+          merged = evaluation.evaluate(scene.evaluator, params, args, keys, ev.batch)
+        results.append({"variant": name, "split": split, "condition": condition_name(condition),
+                        **evaluation.summarise(merged)})
+        tqdm.write(residual_report.result_line(results[-1]))
+        bar.update(1)
   bar.close()
   return {"results": in_report_order(results, conditions, variants), "video": video}
