@@ -99,6 +99,7 @@ def test_run_clears_jax_caches_after_each_trained_variant(tmp_path, monkeypatch)
   cfg = residual_config.get_config()
   cfg.workdir = str(tmp_path)
   cfg.variants = ("prior", "residual_task", "residual_hybrid", "ppo")
+  cfg.evaluation.compile_during_ppo = False   # the next test covers the thread
   calls = []
   monkeypatch.setattr(residual.peg_memory, "ensure_demos", lambda *a, **k: "cmd")
   monkeypatch.setattr(residual.peg_memory, "build_prior", lambda *a, **k: None)
