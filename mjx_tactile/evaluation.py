@@ -81,8 +81,8 @@ def make_evaluator(reset_fn: Callable, step_fn: Callable, policy_fn: Callable,
 
 def _signature(args) -> tuple:
   leaves, tree = jax.tree.flatten(args)
-  return tree, tuple((tuple(getattr(x, "shape", np.shape(x))),
-                      np.dtype(getattr(x, "dtype", None) or np.result_type(x)),
+  return tree, tuple((tuple(np.shape(x) if not hasattr(x, "shape") else x.shape),
+                      np.dtype(x.dtype if hasattr(x, "dtype") else np.result_type(x)),
                       bool(getattr(x, "weak_type", False))) for x in leaves)
 
 

@@ -50,11 +50,6 @@ def synthetic_rollouts(monkeypatch, motions=("press_tilt",)) -> None:
   real = sources.SOURCES["ExploratoryInsertion"]
 
   class Run:
-    def __new__(cls, env, cfg, steps):
-      if cfg.motion not in motions:
-        return real.make_run(env, cfg, steps)
-      return super().__new__(cls)
-
     def __init__(self, env, cfg, steps):
       self.shapes = jax.eval_shape(exploratory.make_run(env, cfg, steps),
                                    exploratory.episode_keys(0, 0, 1))
@@ -84,5 +79,7 @@ def synthetic_rollouts(monkeypatch, motions=("press_tilt",)) -> None:
           slipped=np.zeros(batch, bool), success=np.ones(batch, bool), label=label,
           direction=rng.integers(0, 36, batch).astype(np.int32), hole_pos=np.zeros((batch, 3)))
 
+  def make_run(env, cfg, steps):
+    return Run(env, cfg, steps) if cfg.motion in motions else real.make_run(env, cfg, steps)
   monkeypatch.setitem(sources.SOURCES, "ExploratoryInsertion",
-                      dataclasses.replace(real, make_run=Run))
+                      dataclasses.replace(real, make_run=make_run))

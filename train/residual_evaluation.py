@@ -179,10 +179,14 @@ class SceneEvaluator:
   modality: str
   env: object           # the residual task env of that scene and modality
   base: object          # its PegInsertion
-  net: object
   fresh: object         # freshly initialised params (the prior's, and the signature's)
   record: int           # episodes whose trajectories are kept for the video
   evaluator: object     # make_evaluator's jitted run, or `precompiled` of it
+
+
+def _conditions(ev) -> list[tuple[str, dict]]:
+  """("seen" | "unseen", overrides) of every condition of the evaluation config `ev`."""
+  return [("seen", dict(c)) for c in ev.seen] + [("unseen", dict(c)) for c in ev.unseen]
 
 
 def scene_evaluators(cfg, variants: list[str], priors: dict) -> list[SceneEvaluator]:
@@ -190,8 +194,7 @@ def scene_evaluators(cfg, variants: list[str], priors: dict) -> list[SceneEvalua
   compiled. The video records the first seen group of the first modality with a residual
   variant (and of every modality before it)."""
   parsed = [task.Variant.parse(v) for v in variants]
-  conditions = ([("seen", dict(c)) for c in cfg.evaluation.seen]
-                + [("unseen", dict(c)) for c in cfg.evaluation.unseen])
+  conditions = _conditions(cfg.evaluation)
   # in the order the variants name them: the video shows the first residual of the list
   modalities = list(dict.fromkeys(p.modality for p in parsed))
   scenes, video_taken = [], False
@@ -209,7 +212,7 @@ def scene_evaluators(cfg, variants: list[str], priors: dict) -> list[SceneEvalua
       record = cfg.video.episodes if has_seen and not video_taken else 0
       if record and any(v.kind == "residual" and v.modality == modality for v in parsed):
         video_taken = True
-      scenes.append(SceneEvaluator(runs, modality, env, base, net, fresh, record,
+      scenes.append(SceneEvaluator(runs, modality, env, base, fresh, record,
                                    make_evaluator(env, net, cfg.env.episode_length,
                                                   cfg.env.ctrl_dt, record)))
   return scenes
@@ -242,7 +245,7 @@ def evaluate_all(cfg, variants: list[str], priors: dict, workdir: str,
   ev = cfg.evaluation
   parsed = {v: task.Variant.parse(v) for v in variants}
   results = []
-  conditions = ([("seen", dict(c)) for c in ev.seen] + [("unseen", dict(c)) for c in ev.unseen])
+  conditions = _conditions(ev)
   keys = evaluation_keys(cfg)
   scenes = scene_evaluators(cfg, variants, priors) if scenes is None else scenes
   bar = tqdm(total=len(conditions) * len(variants), desc="evaluation", unit="run",
