@@ -9,6 +9,7 @@
 #   [TAMESO_TIMEOUT=s TAMESO_ARGS="--config.x=y"] bash bench/device_runs.sh tameso
 #   bash bench/device_runs.sh vttb_speed
 #   bash bench/device_runs.sh knn
+#   bash bench/device_runs.sh sim_scaling
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
 # Before it, install the carried wheels; carry .gl too for the video (NOTES.md, Tooling).
 set -o pipefail
@@ -26,6 +27,14 @@ case "$1" in
   sim)        # issue 2: both start states (bench.sim --start), each timed against C MuJoCo
     timeout 560 python3 -m bench.sim --batches 16384 4096 1024 --steps 20 --c-batch 2048 --start inserting grasped 2>&1 \
       | grep -v Warning | tee "$OUT/sim.txt" ;;
+  sim_scaling)  # issue 58: uSkin and GelSight pads against C MuJoCo in both states at
+                # B = 16384, then steps/s against B and against taxels per pad (plot + json)
+    for layout in uskin gelsight; do
+      timeout 150 python3 -m bench.sim --batches 16384 --steps 20 --c-batch 2048 --layout $layout \
+        --no-proxy-cost --start inserting grasped 2>&1 | grep -v Warning | tee -a "$OUT/sim_layouts.txt"
+    done
+    timeout ${SCALING_TIMEOUT:-380} python3 -m bench.sim_scaling --out "$OUT/sim_scaling" 2>&1 \
+      | grep -v Warning | tee "$OUT/sim_scaling.txt" ;;
   sim_profile)  # issue 2: the MJX step stage by stage at B = 16384 ($2: the start states,
                 # default both; 160 s with compiles per state on the 2-core CPU at B = 16)
     for start in ${2:-inserting grasped}; do

@@ -1,6 +1,7 @@
 """Taxel layouts of the finger pads: which `plate` mesh each tactile sensor uses."""
 
 import dataclasses
+import re
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,7 +31,21 @@ LAYOUTS = {
 }
 
 
+# "grid:COLSxROWS" fits its grid into the GelSight pad's 16 x 12 mm (bench.sim_scaling's
+# taxel counts, 9 to 3072 per pad)
+GRID_EXTENT = (16e-3, 12e-3)
+_GRID = re.compile(r"grid:(\d+)x(\d+)")
+
+
 def get_layout(name: str) -> TaxelLayout:
-  if name not in LAYOUTS:
-    raise ValueError(f"tactile_layout must be one of {sorted(LAYOUTS)}, got {name!r}")
-  return LAYOUTS[name]
+  """A named layout of LAYOUTS, or "grid:COLSxROWS": a COLS x ROWS grid of the largest
+  pitch that fits GRID_EXTENT."""
+  if name in LAYOUTS:
+    return LAYOUTS[name]
+  grid = _GRID.fullmatch(name)
+  if grid is None or min(int(grid[1]), int(grid[2])) < 1:
+    raise ValueError(f"tactile_layout must be one of {sorted(LAYOUTS)} or 'grid:COLSxROWS' "
+                     f"(e.g. 'grid:64x48'), got {name!r}")
+  cols, rows = int(grid[1]), int(grid[2])
+  pitch = min(GRID_EXTENT[0] / cols, GRID_EXTENT[1] / rows)
+  return TaxelLayout(name, cols=cols, rows=rows, pitch=pitch)
