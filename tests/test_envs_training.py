@@ -111,3 +111,21 @@ def test_a_pooled_reset_keeps_a_running_env_and_refuses_an_empty_pool():
                                 state.info["reset_pool"].pipeline_state[0, 0])
   with pytest.raises(ValueError, match="ppo.reset_pool must be >= 1"):
     training.PooledAutoResetWrapper(Counter(), 0)
+
+
+def test_the_placeholder_eval_env_resets_without_calling_the_env():
+  calls = []
+
+  class Recorded(Counter):
+    def reset(self, rng):
+      calls.append(rng)
+      return super().reset(rng)
+
+  keys = jax.random.split(jax.random.PRNGKey(1), 3)
+  placeholder = training.wrap_for_training(training.ZeroResetEnv(Recorded()), episode_length=10)
+  state = jax.jit(placeholder.reset)(keys)
+  assert not calls
+  np.testing.assert_array_equal(state.obs, np.zeros((3, 2)))
+  np.testing.assert_array_equal(state.info["steps"], np.zeros(3))
+  with pytest.raises(NotImplementedError, match="run_evals=False"):
+    training.ZeroResetEnv(Counter()).step(state, jnp.zeros((3, 2)))

@@ -144,6 +144,7 @@ def train(env, cfg: config_dict.ConfigDict, run_dir: str, name: str, fixed: tupl
         reward_scaling=p.reward_scaling, clipping_epsilon=p.clipping_epsilon,
         max_grad_norm=p.max_grad_norm, normalize_observations=True,
         num_evals=iterations_left + 1, run_evals=False, log_training_metrics=True,
+        eval_env=training_wrappers.ZeroResetEnv(env), num_eval_envs=1,
         network_factory=network_factory(p), seed=cfg.seed + steps_done, restore_params=restore,
         progress_fn=progress_fn, policy_params_fn=params_fn)
   except KeyboardInterrupt:

@@ -54,6 +54,27 @@ class FreshAutoResetWrapper(Wrapper):
     return restarted.replace(info={**restarted.info, "reset_key": split[:, 0]})
 
 
+class ZeroResetEnv(Wrapper):
+  """A stand-in `eval_env` for brax PPO with run_evals=False: brax then still builds an
+  Evaluator and resets its envs, which compiled and ran `env`'s full reset (PegInsertion's
+  holds an `mjx.forward`): 72 s for the residual env on 2 loaded CPU cores, 9 s with
+  zeros of the reset's shapes, less with this, which traces nothing of `env` (NOTES,
+  Session 58). Its reset is zero observations of `env`'s size; it never steps."""
+
+  def reset(self, rng: jax.Array) -> State:
+    del rng
+    size = self.env.observation_size
+    obs = (jnp.zeros(size) if isinstance(size, int)
+           else jax.tree.map(lambda shape: jnp.zeros(shape), size,
+                             is_leaf=lambda x: isinstance(x, tuple)))
+    return State(pipeline_state=None, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
+                 metrics={}, info={})
+
+  def step(self, state: State, action: jax.Array) -> State:
+    raise NotImplementedError("ZeroResetEnv stands in for an evaluation brax never runs "
+                              "(run_evals=False); it has no step")
+
+
 POOL_KEYS = ("reset_pool", "reset_next")
 
 
