@@ -30,10 +30,10 @@ case "$1" in
   sim_scaling)  # issue 58: uSkin and GelSight pads against C MuJoCo in both states at
                 # B = 16384, then steps/s against B and against taxels per pad (plot + json)
     for layout in uskin gelsight; do
-      timeout 150 python3 -m bench.sim --batches 16384 --steps 20 --c-batch 2048 --layout $layout \
+      timeout 110 python3 -m bench.sim --batches 16384 --steps 20 --c-batch 2048 --layout $layout \
         --no-proxy-cost --start inserting grasped 2>&1 | grep -v Warning | tee -a "$OUT/sim_layouts.txt"
     done
-    timeout ${SCALING_TIMEOUT:-380} python3 -m bench.sim_scaling --out "$OUT/sim_scaling" 2>&1 \
+    timeout ${SCALING_TIMEOUT:-330} python3 -m bench.sim_scaling --batches 256 1024 4096 16384 32768 --out "$OUT/sim_scaling" 2>&1 \
       | grep -v Warning | tee "$OUT/sim_scaling.txt" ;;
   sim_profile)  # issue 2: the MJX step stage by stage at B = 16384 ($2: the start states,
                 # default both; 160 s with compiles per state on the 2-core CPU at B = 16)
