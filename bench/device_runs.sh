@@ -30,7 +30,7 @@ case "$1" in
   sim_scaling)  # issue 58: uSkin and GelSight pads against C MuJoCo in both states at
                 # B = 16384, then steps/s against B and against taxels per pad (plot + json)
     for layout in uskin gelsight; do
-      timeout 110 python3 -m bench.sim --batches 16384 --steps 20 --c-batch 2048 --layout $layout \
+      timeout ${LAYOUT_TIMEOUT:-110} python3 -m bench.sim --batches 16384 --steps 20 --c-batch 2048 --layout $layout \
         --no-proxy-cost --start inserting grasped 2>&1 | grep -v Warning | tee -a "$OUT/sim_layouts.txt"
     done
     timeout ${SCALING_TIMEOUT:-330} python3 -m bench.sim_scaling --batches 256 1024 4096 16384 32768 --out "$OUT/sim_scaling" 2>&1 \
