@@ -10,6 +10,7 @@
 #   bash bench/device_runs.sh vttb_speed
 #   bash bench/device_runs.sh knn
 #   bash bench/device_runs.sh sim_scaling
+#   [ACT_TASK=VelcroFastening ACT_VARIANTS=act,ours ACT_ARGS="--config.steps=20000"] bash bench/device_runs.sh act
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
 # Before it, install the carried wheels; carry .gl too for the video (NOTES.md, Tooling).
 set -o pipefail
@@ -35,6 +36,22 @@ case "$1" in
     done
     timeout ${SCALING_TIMEOUT:-330} python3 -m bench.sim_scaling --batches 256 1024 4096 16384 32768 --out "$OUT/sim_scaling" 2>&1 \
       | grep -v Warning | tee "$OUT/sim_scaling.txt" ;;
+  act)        # issue 54: seed 003's Tables I-II. Records ACT_EPISODES (default 50)
+              # demonstrations of ACT_TASK (default ZipTieInsertion) once, then trains
+              # ACT_VARIANTS (default act,act_tactile,ours: Table I) with configs/act.py:gpu
+              # plus ACT_ARGS. A rerun on the warm machine resumes (checkpoints and finished
+              # evaluations are kept), so one run may span several calls.
+    export MJX_TACTILE_JAX_CACHE=$PWD/runs/jax_cache
+    task=${ACT_TASK:-ZipTieInsertion}; episodes=${ACT_EPISODES:-50}
+    data=runs/gpu_act_data/$task; work=${ACT_WORK:-runs/gpu_act}/$task
+    [ -f $data/summary.json ] || timeout 300 python3 -m mjx_tactile.demos --env $task \
+      --episodes $episodes --batch $episodes --out $data 2>&1 | grep -E "success|seconds" \
+      | tee "$OUT/act_demos.txt"
+    timeout ${ACT_TIMEOUT:-540} python3 -m train.act --config=${ACT_CONFIG:-configs/act.py:gpu} --config.task=$task \
+      --config.data_dir=$data --config.workdir=$work --config.variants=${ACT_VARIANTS:-act,act_tactile,ours} \
+      $ACT_ARGS 2>&1 | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "Warning|^$" \
+      | tee "$OUT/act.log" | tail -40
+    cp $work/report.md $work/report.png "$OUT/" 2>/dev/null ;;
   sim_profile)  # issue 2: the MJX step stage by stage at B = 16384 ($2: the start states,
                 # default both; 160 s with compiles per state on the 2-core CPU at B = 16)
     for start in ${2:-inserting grasped}; do
