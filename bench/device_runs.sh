@@ -10,6 +10,7 @@
 #   bash bench/device_runs.sh vttb_speed
 #   bash bench/device_runs.sh knn
 #   bash bench/device_runs.sh sim_scaling
+#   [EXPLORATORY_ARGS="--config.studies=table1"] bash bench/device_runs.sh exploratory data|train|online
 #   [ACT_TASK=VelcroFastening ACT_VARIANTS=act,ours ACT_ARGS="--config.steps=20000"] bash bench/device_runs.sh act
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
 # Before it, install the carried wheels; carry .gl too for the video (NOTES.md, Tooling).
@@ -52,6 +53,29 @@ case "$1" in
       $ACT_ARGS 2>&1 | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "Warning|^$" \
       | tee "$OUT/act.log" | tail -40
     cp $work/report.md $work/report.png "$OUT/" 2>/dev/null ;;
+  exploratory) # issue 55: seed 002 at its scale in three stages, each resumable on a warm
+              # machine (rerun the same stage after a timeout): data (500 trials per shape
+              # and motion), train (Tables I, II and Fig. 6, configs/exploratory.py:gpu plus
+              # EXPLORATORY_ARGS), online (Table III, 200 episodes per object)
+    export MJX_TACTILE_JAX_CACHE=$PWD/runs/jax_cache
+    data=runs/gpu_exploratory_data; work=runs/gpu_exploratory
+    case "$2" in
+      data)   timeout ${EXPLORATORY_TIMEOUT:-560} python3 -m mjx_tactile.datasets.exploration \
+                --out $data --episodes 500 --batch 500 --resume 2>&1 \
+                | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "Warning|^$" \
+                | tee "$OUT/exploratory_data.log" | tail -30 ;;
+      train)  timeout ${EXPLORATORY_TIMEOUT:-560} python3 -m train.exploratory \
+                --config=configs/exploratory.py:gpu --config.data_dir=$data --config.workdir=$work \
+                $EXPLORATORY_ARGS 2>&1 | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "Warning|^$" \
+                | tee "$OUT/exploratory_train.log" | tail -40
+              cp $work/report.md $work/results.json $work/*.png "$OUT/" 2>/dev/null ;;
+      online) timeout ${EXPLORATORY_TIMEOUT:-560} python3 -m train.exploratory_eval \
+                --config=configs/exploratory_eval.py:gpu --config.workdir=$work $EXPLORATORY_ARGS 2>&1 \
+                | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "Warning|^$" \
+                | tee "$OUT/exploratory_online.log" | tail -30
+              cp $work/online.md $work/online.json "$OUT/" 2>/dev/null ;;
+      *) echo "exploratory needs a stage: data, train or online"; exit 2 ;;
+    esac ;;
   sim_profile)  # issue 2: the MJX step stage by stage at B = 16384 ($2: the start states,
                 # default both; 160 s with compiles per state on the 2-core CPU at B = 16)
     for start in ${2:-inserting grasped}; do
