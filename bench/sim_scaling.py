@@ -54,6 +54,7 @@ def plot(points: list[dict], batch_layout: str, grid_batch: int, path: str) -> N
   import matplotlib
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
+  import matplotlib.ticker
   fig, axes = plt.subplots(1, 2, figsize=(11, 4))
   panels = ((axes[0], "batch", lambda p: p["layout"] == batch_layout and p["sweep"] == "batch",
              f"batch size B ({batch_layout} pads)"),
@@ -74,7 +75,7 @@ def plot(points: list[dict], batch_layout: str, grid_batch: int, path: str) -> N
     ax.set(xscale="log", yscale="log", xlabel=label, ylabel="physics steps/s")
     ticks = sorted({p[key] for p in points if chosen(p)})
     ax.set_xticks(ticks, [str(t) for t in ticks], fontsize=8)
-    ax.minorticks_off()
+    ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
   fig.suptitle(f"PegInsertion, {points[0]['device']}", fontsize=9)
