@@ -55,11 +55,11 @@ class FreshAutoResetWrapper(Wrapper):
 
 
 class ZeroResetEnv(Wrapper):
-  """A stand-in `eval_env` for brax PPO with run_evals=False: brax then still builds an
-  Evaluator and resets its envs, which compiled and ran `env`'s full reset (PegInsertion's
-  holds an `mjx.forward`): 72 s for the residual env on 2 loaded CPU cores, 9 s with
-  zeros of the reset's shapes, less with this, which traces nothing of `env` (NOTES,
-  Session 58). Its reset is zero observations of `env`'s size; it never steps."""
+  """A stand-in `eval_env` for brax PPO with run_evals=False. brax still builds an
+  Evaluator then, whose constructor compiles and runs the eval env's reset for its envs:
+  for PegInsertion a program around `mjx.forward`, 72 s on 2 loaded CPU cores (NOTES,
+  Session 58). This reset returns zero observations of `env`'s size and traces nothing
+  of `env`; it never steps."""
 
   def reset(self, rng: jax.Array) -> State:
     del rng
