@@ -91,8 +91,8 @@ def main(argv=None):
   parser.add_argument("--batches", type=int, nargs="+",
                       default=[256, 1024, 4096, 8192, 16384, 32768])
   parser.add_argument("--layout", default="papillarray", help="the pads of the B sweep")
-  parser.add_argument("--grids", nargs="+", default=list(GRID_DEFAULT),
-                      help="COLSxROWS taxel grids of the taxel sweep (none: skip it)")
+  parser.add_argument("--grids", nargs="*", default=list(GRID_DEFAULT),
+                      help="COLSxROWS taxel grids of the taxel sweep (given empty: no taxel sweep)")
   parser.add_argument("--grid-batch", type=int, default=8192)
   parser.add_argument("--start", nargs="+", default=["inserting"],
                       choices=["grasped", "inserting"])
