@@ -10,9 +10,9 @@ tactile proxy beside C MuJoCo with its own tactile sensor on all CPU cores (issu
 - Against taxels: `grid:COLSxROWS` pads (scenes.layouts; 9 to 3072 taxels in the
   GelSight pad's 16 x 12 mm), both engines at B = --grid-batch.
 
-Both engines step bench.sim's start states. Each figure prints as it comes, and
-<out>.json (rewritten atomically after each) keeps those finished if the run is cut;
-<out>.png plots both sweeps, log-log, one line per engine and start state.
+Both engines step bench.sim's start states. Each figure prints as it comes; <out>.json
+and <out>.png (both sweeps, log-log, one line per engine and start state) are rewritten
+atomically after each, so a run cut short keeps what it finished.
 """
 
 import argparse
@@ -72,8 +72,12 @@ def plot(points: list[dict], batch_layout: str, grid_batch: int, path: str) -> N
               label=f"MJX + tactile, {start}")
       ax.plot(x, [p["c_steps_per_s"] for p in rows], "--s", color=colour,
               label=f"C MuJoCo ({rows[0]['nthread']} threads), {start}")
-    ax.set(xscale="log", yscale="log", xlabel=label, ylabel="physics steps/s")
     ticks = sorted({p[key] for p in points if chosen(p)})
+    if not ticks:   # a sweep not reached (yet)
+      ax.set(xlabel=label)
+      ax.text(0.5, 0.5, "not measured", ha="center", va="center", transform=ax.transAxes)
+      continue
+    ax.set(xscale="log", yscale="log", xlabel=label, ylabel="physics steps/s")
     ax.set_xticks(ticks, [str(t) for t in ticks], fontsize=8)
     ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
     ax.grid(True, which="both", alpha=0.3)
@@ -122,13 +126,13 @@ def main(argv=None):
             f"{point['mjx_steps_per_s'] / point['c_steps_per_s']:.2f}x "
             f"({point['seconds']:.0f} s)", flush=True)
       files.write_json(args.out + ".json", points, indent=1)
+      plot(points, args.layout, args.grid_batch, args.out + ".png")   # a cut run keeps both
     return keep
 
   measure(args.layout, args.batches, args.start, args.steps, nthread, emit("batch"))
   for grid in args.grids:
     measure(f"grid:{grid}", [args.grid_batch], args.start, args.steps, nthread,
             emit("taxels"))
-  plot(points, args.layout, args.grid_batch, args.out + ".png")
   print(f"wrote {args.out}.json and {args.out}.png")
 
 

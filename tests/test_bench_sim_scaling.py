@@ -1,5 +1,6 @@
 """bench.sim_scaling's taxel grids (against C MuJoCo's own plate mesh) and its plot."""
 
+import json
 import os
 
 import mujoco
@@ -51,3 +52,23 @@ def test_the_plot_draws_both_sweeps(tmp_path):
   with open(path, "rb") as f:
     assert f.read(8) == b"\x89PNG\r\n\x1a\n"
   assert os.listdir(tmp_path) == ["scaling.png"]   # no temporary file left beside it
+
+
+def test_each_point_rewrites_the_json_and_the_plot(tmp_path, monkeypatch):
+  """A run cut after its first point keeps that point in both files (measure stubbed: no
+  compile; the stub stops the run as a timeout would)."""
+  out = str(tmp_path / "scaling")
+
+  def measure(layout, batches, starts, steps, nthread, emit):
+    emit(dict(layout=layout, taxels_per_pad=9, start=starts[0], batch=batches[0], contacts=14,
+              mjx_steps_per_s=2000.0, c_steps_per_s=1000.0, seconds=0.1))
+    raise KeyboardInterrupt
+
+  monkeypatch.setattr(sim_scaling, "measure", measure)
+  with pytest.raises(KeyboardInterrupt):
+    sim_scaling.main(["--batches", "4", "--grids", "3x3", "--out", out])
+  with open(out + ".json") as f:
+    (point,) = json.load(f)
+  assert (point["sweep"], point["batch"], point["mjx_steps_per_s"]) == ("batch", 4, 2000.0)
+  with open(out + ".png", "rb") as f:
+    assert f.read(8) == b"\x89PNG\r\n\x1a\n"
