@@ -62,6 +62,11 @@ def plot(points: list[dict], batch_layout: str, grid_batch: int, path: str) -> N
              f"taxels per pad (B = {grid_batch})"))
   starts = list(dict.fromkeys(p["start"] for p in points))
   for ax, key, chosen, label in panels:
+    ticks = sorted({p[key] for p in points if chosen(p)})
+    if not ticks:   # a sweep not reached (yet)
+      ax.set(xlabel=label)
+      ax.text(0.5, 0.5, "not measured", ha="center", va="center", transform=ax.transAxes)
+      continue
     for colour, start in zip(("C0", "C3", "C2"), starts):
       rows = sorted((p for p in points if chosen(p) and p["start"] == start),
                     key=lambda p: p[key])
@@ -72,11 +77,6 @@ def plot(points: list[dict], batch_layout: str, grid_batch: int, path: str) -> N
               label=f"MJX + tactile, {start}")
       ax.plot(x, [p["c_steps_per_s"] for p in rows], "--s", color=colour,
               label=f"C MuJoCo ({rows[0]['nthread']} threads), {start}")
-    ticks = sorted({p[key] for p in points if chosen(p)})
-    if not ticks:   # a sweep not reached (yet)
-      ax.set(xlabel=label)
-      ax.text(0.5, 0.5, "not measured", ha="center", va="center", transform=ax.transAxes)
-      continue
     ax.set(xscale="log", yscale="log", xlabel=label, ylabel="physics steps/s")
     ax.set_xticks(ticks, [str(t) for t in ticks], fontsize=8)
     ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
@@ -112,7 +112,6 @@ def main(argv=None):
   device = sim._device()
   print(f"device {device} | {nthread} CPU cores | mujoco {mujoco.__version__} "
         f"jax {jax.__version__}", flush=True)
-  os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
   points = []
 
   def emit(sweep):
