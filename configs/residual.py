@@ -119,9 +119,9 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
           batch=1000 if gpu else 32,
           seen=(SEEN_15, SEEN_20) if gpu else (SEEN_20,),
           unseen=(UNSEEN_25, UNSEEN_10, UNSEEN_TILT, UNSEEN_MISALIGN) if gpu else (UNSEEN_TILT_20,),
-          # compile the evaluators in a thread while PPO trains: on 2 CPU cores the
-          # evaluation stage went from 155 to 113 s (BENCHMARKS.md); not yet run on a GPU
-          compile_during_ppo=not gpu,
+          # compile the evaluators in a thread while PPO trains: the evaluation stage went
+          # from 155 to 113 s on 2 CPU cores and from 96 to 22 s on an H200 (BENCHMARKS.md)
+          compile_during_ppo=True,
       ),
       video=config_dict.create(episodes=2, width=320, height=240, every=2),
   )
