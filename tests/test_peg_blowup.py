@@ -1,11 +1,13 @@
-"""The 10 mm peg stays stable at the residual job's 5 ms physics step (issue 57).
+"""The 10 mm peg stays stable at the residual job's 5 ms physics step (issue 57), and so
+does TaMeSo-bot's soft wrist.
 
 C MuJoCo is the reference: 200 episodes from the env's own resets (random hole offsets),
 each pushing the hand toward the hole and down with uniform noise on all six action
 dimensions (the residual job's 4 mm and 0.02 rad per 0.1 s step, 80 steps), as a
 residual policy exploring does. A blow-up is the env's: a non-finite or |qvel| > 50
-state. The same probe with the grasp's former inertia (0.01 kg, 1e-4 kg m^2) blows up in
-most episodes, which is what the test's control checks.
+state, or C MuJoCo's bad-qacc warning (it resets the data itself on one). The same probe
+with the grasp's former inertia (0.01 kg, 1e-4 kg m^2) blows up in most episodes, and
+with the soft wrist's former one (0.02 kg, 1e-4 kg m^2) in every episode: the controls.
 """
 
 import jax
@@ -44,7 +46,9 @@ def push_and_wiggle_blowups(overrides: dict, episodes: int, seed: int = 0) -> in
       d.ctrl[hand] = target
       for _ in range(substeps):
         mujoco.mj_step(m, d)
-      if not np.all(np.isfinite(d.qvel)) or np.max(np.abs(d.qvel)) > cfg.blowup_velocity:
+      # C MuJoCo resets the data itself on a bad qacc, so its warning counts as one too
+      if (d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number or not np.all(np.isfinite(d.qvel))
+          or np.max(np.abs(d.qvel)) > cfg.blowup_velocity):
         blowups += 1
         break
   return blowups
@@ -60,3 +64,17 @@ def test_the_probe_finds_the_former_grasp_inertia_unstable(tmp_path, monkeypatch
   monkeypatch.chdir(tmp_path)   # MuJoCo writes its instability warnings to ./MUJOCO_LOG.TXT
   former = {"scene.grasp_armature_translation": 0.01, "scene.grasp_armature_rotation": 1e-4}
   assert push_and_wiggle_blowups(former, 20) >= 5   # the probe: 168 of 200
+
+
+@pytest.mark.slow   # ~35 s of C MuJoCo on 2 cores
+@pytest.mark.parametrize("peg_size", [0.010, 0.020])
+def test_the_soft_wrist_never_blows_up_at_5ms(peg_size):
+  assert push_and_wiggle_blowups({"scene.soft_wrist": True, "scene.peg_size": peg_size}, 50) == 0
+
+
+@pytest.mark.slow
+def test_the_probe_finds_the_former_wrist_inertia_unstable(tmp_path, monkeypatch):
+  monkeypatch.chdir(tmp_path)
+  former = {"scene.soft_wrist": True, "scene.wrist_armature_translation": 0.02,
+            "scene.wrist_armature_rotation": 1e-4}
+  assert push_and_wiggle_blowups(former, 10) == 10   # it diverges at rest: 40 of 40

@@ -53,6 +53,8 @@ def test_hole_clearance_is_half_the_clearance_per_side(shape):
     ("peg_size", 0.1, r"peg_size must be in"),
     ("hole_peg_size", 0.010, "wider than its hole"),
     ("round_segments", 20, "round_segments"),
+    ("wrist_armature_translation", 0.0, r"wrist_armature_translation must be in \(0, 1\]"),
+    ("grasp_armature_rotation", 0.1, r"grasp_armature_rotation must be in \(0, 0.01\]"),
 ])
 def test_bad_scene_input_names_the_field(field, value, match):
   cfg = _cfg(peg_size=0.015)

@@ -41,6 +41,10 @@ def default_config() -> config_dict.ConfigDict:
       round_segments=12,         # polygon sides of round and elliptic pegs (<= 16: 32 vertices)
       soft_wrist=False,
       wrist_spring_radius=0.03,  # m, radius of the three springs of the soft wrist
+      # the soft wrist's moving mass, as the grasp's below: with 0.02 kg and 1e-4 kg m^2 it
+      # diverged at rest at 5 ms in C MuJoCo and MJX (every TaMeSo episode blew up)
+      wrist_armature_translation=0.1,   # kg, on wrist_x/y/z
+      wrist_armature_rotation=1e-3,     # kg m^2, on wrist_rx/ry/rz
       tactile_layout="papillarray",
       pad_half_width=0.014,      # m, pad face half extent along x
       pad_half_height=0.012,     # m, pad face half extent along z
@@ -95,12 +99,12 @@ def validate(cfg: config_dict.ConfigDict) -> None:
                      f"got {cfg.round_segments}")
   if not 0 < cfg.grasp_squeeze <= 1.5e-3:
     raise ValueError(f"grasp_squeeze must be in (0, 0.0015] m, got {cfg.grasp_squeeze}")
-  if not 0 < cfg.grasp_armature_translation <= 1.0:
-    raise ValueError(f"grasp_armature_translation must be in (0, 1] kg, got "
-                     f"{cfg.grasp_armature_translation}")
-  if not 0 < cfg.grasp_armature_rotation <= 0.01:
-    raise ValueError(f"grasp_armature_rotation must be in (0, 0.01] kg m^2, got "
-                     f"{cfg.grasp_armature_rotation}")
+  for part in ("grasp", "wrist"):
+    translation, rotation = cfg[f"{part}_armature_translation"], cfg[f"{part}_armature_rotation"]
+    if not 0 < translation <= 1.0:
+      raise ValueError(f"{part}_armature_translation must be in (0, 1] kg, got {translation}")
+    if not 0 < rotation <= 0.01:
+      raise ValueError(f"{part}_armature_rotation must be in (0, 0.01] kg m^2, got {rotation}")
   if not 0.1 <= cfg.pad_friction <= 2.0:
     raise ValueError(f"pad_friction must be in [0.1, 2.0], got {cfg.pad_friction}")
   if cfg.timestep <= 0 or cfg.timestep > 0.005:
@@ -253,7 +257,8 @@ def build_xml(cfg: config_dict.ConfigDict) -> str:
     # 1.5 k r^2 (three axial springs on a circle of radius r); twist 3 k r^2.
     stiff = [3 * k, 3 * k, 3 * k, 1.5 * k * r * r, 1.5 * k * r * r, 3 * k * r * r]
     wrist = _joint_block("wrist", stiff, [20, 20, 20, 0.05, 0.05, 0.05],
-                         [0.02, 0.02, 0.02, 1e-4, 1e-4, 1e-4])
+                         [cfg.wrist_armature_translation] * 3
+                         + [cfg.wrist_armature_rotation] * 3)
   else:
     wrist = ""
 
