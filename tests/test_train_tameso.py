@@ -16,12 +16,13 @@ from mjx_tactile import evaluation
 from train import tameso
 
 
-def _result(encoder, split, condition, successes, n=20, directions=4):
+def _result(encoder, split, condition, successes, n=20, directions=4, blowups=0):
   per = n // directions
   success = np.zeros(n, bool)
   success[:successes] = True
   out = {"success": success, "time_to_insert": np.where(success, 1.0, np.nan),
-         "peak_force": np.ones(n), "safety_stop": np.zeros(n), "blowup": np.zeros(n)}
+         "peak_force": np.ones(n), "safety_stop": np.zeros(n),
+         "blowup": np.arange(n) >= n - blowups}
   by = [{"direction_deg": 90.0 * d, **evaluation.summarise(
       {k: v[d * per:(d + 1) * per] for k, v in out.items()})} for d in range(directions)]
   return {"encoder": encoder, "split": split, "condition": condition,
@@ -73,14 +74,14 @@ def test_the_ordering_is_computed_from_the_intervals():
 
 def test_the_report_puts_the_seeds_numbers_beside_ours():
   cfg = tameso_config.get_config()
-  results = [_result("masked", "seen", "peg 15 mm", 15),
+  results = [_result("masked", "seen", "peg 15 mm", 15, blowups=3),
              _result("unmasked", "seen", "peg 15 mm", 4),
              _result("masked", "unseen", "peg 15 mm, tilt 3 deg", 8)]
   text = tameso.report_markdown({"config": cfg.to_dict(), "results": results, "memory": "m",
                                  "training": "peg 20 mm", "device": "cpu", "wall_seconds": 1.0})
-  assert "| masked | peg 15 mm | 75.0% [53.1, 88.8] (15/20) | 75% (15/20) |" in text
-  assert "| unmasked | peg 15 mm | 20.0% [8.1, 41.6] (4/20) | 50% (10/20) |" in text
-  assert "| peg 15 mm, tilt 3 deg | 40.0% [21.9, 61.3] (8/20) | 50% (5/10) |" in text
+  assert "| masked | peg 15 mm | 75.0% [53.1, 88.8] (15/20) | 0 | 3 | 75% (15/20) |" in text
+  assert "| unmasked | peg 15 mm | 20.0% [8.1, 41.6] (4/20) | 0 | 0 | 50% (10/20) |" in text
+  assert "| peg 15 mm, tilt 3 deg | 40.0% [21.9, 61.3] (8/20) | 0 | 0 | 50% (5/10) |" in text
   # by direction: 5 episodes each, the successes filling the first directions
   assert "| masked | seen | peg 15 mm | 100% | 100% | 100% | 0% |" in text
   assert "Training distribution (the memory's demonstrations): peg 20 mm." in text

@@ -147,7 +147,8 @@ def evaluate(cfg, priors: dict, workdir: str, progress: bool = True) -> list[dic
         done[_cell_key(name, split, condition)] = r
         files.write_json(path, {"settings": settings, "cells": done}, indent=2)
         tqdm.write(f"[tameso] {name} on {split} {r['condition']}: {r['successes']}/"
-                   f"{r['episodes']} = {fmt_rate(r)}")
+                   f"{r['episodes']} = {fmt_rate(r)}, {r['safety_stops']} safety stops, "
+                   f"{r['blowups']} blow-ups")
     jax.clear_caches()   # XLA:CPU maps each executable; one scene's are not reused
   bar.close()
   return [done[_cell_key(name, split, c)] for split, c in conditions for name in priors
@@ -190,18 +191,21 @@ def report_markdown(report: dict) -> str:
            f"({', '.join(f'{math.degrees(d):g}' for d in ev['directions'])} deg) per cell; "
            f"memory: {report['memory']}.", "",
            "## Table 1: seen conditions", "",
-           "| encoder | condition | success [95% CI] | seed 001 (real robot) |",
-           "|---|---|---|---|"]
+           "| encoder | condition | success [95% CI] | safety stops | blow-ups | seed 001 (real "
+           "robot) |",
+           "|---|---|---|---|---|---|"]
   for r in results:
     if r["split"] == "seen":
       seed = _seed(SEED_TABLE_1.get((r["encoder"], r["condition"])))
       lines.append(f"| {r['encoder']} | {r['condition']} | {fmt_rate(r)} ({r['successes']}/"
-                   f"{r['episodes']}) | {seed} |")
+                   f"{r['episodes']}) | {r['safety_stops']} | {r['blowups']} | {seed} |")
   lines += ["", "## Table 3: unseen conditions (masked encoder)", "",
-            "| condition | success [95% CI] | seed 001 (real robot) |", "|---|---|---|"]
+            "| condition | success [95% CI] | safety stops | blow-ups | seed 001 (real robot) |",
+            "|---|---|---|---|---|"]
   for r in results:
     if r["split"] == "unseen":
       lines.append(f"| {r['condition']} | {fmt_rate(r)} ({r['successes']}/{r['episodes']}) | "
+                   f"{r['safety_stops']} | {r['blowups']} | "
                    f"{_seed(SEED_TABLE_3.get(r['condition']))} |")
   lines += ["", "## By initial direction", "",
             "| encoder | split | condition | " + " | ".join(
