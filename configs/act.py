@@ -46,6 +46,6 @@ def get_config(size: str = "cpu") -> config_dict.ConfigDict:
       video=config_dict.create(width=240, height=180, every=2),
       seed=0,
       log_every=100 if gpu else 20,
-      checkpoint_every=5000 if gpu else 100,
+      checkpoint_every=2000 if gpu else 100,   # a 10-minute device call reaches ~5000
       keep_checkpoints=2,
   )
