@@ -41,10 +41,14 @@ case "$1" in
               # demonstrations of ACT_TASK (default ZipTieInsertion) once, then trains
               # ACT_VARIANTS (default act,act_tactile,ours: Table I) with configs/act.py:gpu
               # plus ACT_ARGS. A rerun on the warm machine resumes (checkpoints and finished
-              # evaluations are kept), so one run may span several calls.
+              # evaluations are kept), so one run may span several calls. ACT_BENCH: below.
     export MJX_TACTILE_JAX_CACHE=$PWD/runs/jax_cache
     task=${ACT_TASK:-ZipTieInsertion}; episodes=${ACT_EPISODES:-50}
     data=runs/gpu_act_data/$task; work=${ACT_WORK:-runs/gpu_act}/$task
+    # ACT_BENCH=1: first the bare update at the envs' 32x24 cameras (bench.act), to tell
+    # the update's speed from train.act's loop (13 steps/s on the H200, 2026-12-24)
+    [ -n "$ACT_BENCH" ] && timeout 200 python3 -m bench.act --height 24 --width 32 \
+      --batches 32 --envs 1 2>&1 | grep -v Warning | tee "$OUT/act_bench_32x24.txt"
     [ -f $data/summary.json ] || timeout 300 python3 -m mjx_tactile.demos --env $task \
       --episodes $episodes --batch $episodes --out $data 2>&1 | grep -E "success|seconds" \
       | tee "$OUT/act_demos.txt"
