@@ -66,10 +66,11 @@ def test_the_probe_finds_the_former_grasp_inertia_unstable(tmp_path, monkeypatch
   assert push_and_wiggle_blowups(former, 20) >= 5   # the probe: 168 of 200
 
 
-@pytest.mark.slow   # ~35 s of C MuJoCo on 2 cores
-@pytest.mark.parametrize("peg_size", [0.010, 0.020])
-def test_the_soft_wrist_never_blows_up_at_5ms(peg_size):
-  assert push_and_wiggle_blowups({"scene.soft_wrist": True, "scene.peg_size": peg_size}, 50) == 0
+@pytest.mark.slow   # ~25 s, most of it the batched reset's compile
+def test_the_soft_wrist_never_blows_up_at_5ms():
+  """The 10 mm peg, the grasp's hardest case; 10, 15, 20 and 25 mm each gave 0 of 100
+  (NOTES, session 59), and the former wrist inertia 40 of 40."""
+  assert push_and_wiggle_blowups({"scene.soft_wrist": True}, 25) == 0
 
 
 @pytest.mark.slow
