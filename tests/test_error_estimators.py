@@ -187,7 +187,8 @@ def test_unknown_names_and_keys_are_refused():
     ee.build("cnn_lstm", tiny_config("cnn_lstm_ae"))
 
 
-@pytest.mark.parametrize("name", ["conv3d_ts", "cnn_lstm"])
+# conv3d_ts's update compiles for ~12 s on 2 cores: a training test, so slow
+@pytest.mark.parametrize("name", [pytest.param("conv3d_ts", marks=pytest.mark.slow), "cnn_lstm"])
 def test_adam_learns_a_linear_function_of_the_clip_mean(built, name):
   rng = np.random.default_rng(3)
   level = rng.uniform(-0.8, 0.8, (16, 1, 1, 1, 1)).astype(np.float32)

@@ -69,6 +69,7 @@ def test_a_workdir_of_another_config_is_refused_naming_the_key(tmp_path):
     run_directory.claim(str(tmp_path), cfg, residual.FIXED_KEYS, "workdir")
 
 
+@pytest.mark.slow   # two subprocesses that import the job (~12 s on 2 cores)
 def test_the_cli_prints_a_user_error_as_one_line_without_a_traceback(tmp_path):
   command = [sys.executable, "-m", "train.residual", "--config=configs/residual.py",
              f"--config.workdir={tmp_path / 'run'}", "--config.ppo.num_timesteps=-5"]
