@@ -65,6 +65,7 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
       # substeps), at most 4 mm per step, 8 s episodes
       env=config_dict.create(
           ctrl_dt=0.1, episode_length=80, timestep=0.005, action_scale=0.004, audio=False,
+          soft_wrist=False,   # TaMeSo-bot's soft wrist on the robot (training and evaluation)
           # PegInsertion randomization of the training env only (PPO; the demonstrations
           # keep the env's defaults). The job refuses an unseen condition that lies inside
           # it. The GPU preset trains on half the seed's unseen tilt and misalignment.

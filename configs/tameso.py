@@ -37,7 +37,6 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
       prior=base.prior,
       # encoder name -> train.masked_encoder objective; "unmasked" is seed 001's "w/o mask"
       encoders=config_dict.create(masked="masked", unmasked="autoencoder"),
-      soft_wrist=True,   # TaMeSo-bot's soft wrist on the robot (the demonstrator has none)
       evaluation=config_dict.create(
           directions=tuple(math.radians(d) for d in DIRECTIONS_DEG),  # rad, hole offset
           episodes_per_direction=250 if gpu else 4,
@@ -51,6 +50,7 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
   )
   cfg.prior.update(mode="random_of_k", k=3, encoder="masked_trajectory")
   del cfg.env["train_randomization"]   # no training env here: retrieval only
+  cfg.env.soft_wrist = True   # TaMeSo-bot's soft wrist on the robot (the demonstrator has none)
   # seed 001 recorded teleoperated demonstrations: the simulated teleoperator, never
   # repeating itself, into a dataset of its own
   cfg.demos.update(demonstrator="teleoperation", dir="data/peg_teleoperation")

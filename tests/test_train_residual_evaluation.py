@@ -79,6 +79,12 @@ def test_conditions_and_the_training_distribution_are_named_by_their_ranges():
       residual_evaluation.training_env_overrides(cpu))
   # training overrides reach the training env only, never an evaluation condition's
   assert "randomization.hole_tilt_max" not in residual_evaluation.env_overrides(gpu, {})
+  # env.soft_wrist reaches the training env and every evaluation condition's
+  gpu.env.soft_wrist = True
+  assert residual_evaluation.training_distribution(
+      residual_evaluation.training_env_overrides(gpu)).endswith("soft wrist on")
+  assert residual_evaluation.env_overrides(gpu, dict(gpu.evaluation.unseen[0]))[
+      "scene.soft_wrist"] is True
 
 
 def test_an_unseen_condition_inside_the_training_distribution_is_refused():

@@ -53,7 +53,7 @@ def test_both_presets_pass_and_the_gpu_one_is_the_seeds_table():
   ev = gpu.evaluation
   assert len(ev.directions) * ev.episodes_per_direction >= 200   # the issue's cells
   np.testing.assert_allclose(np.degrees(ev.directions), [0, 90, 180, 270])
-  assert (gpu.prior.mode, gpu.prior.k, gpu.soft_wrist) == ("random_of_k", 3, True)
+  assert (gpu.prior.mode, gpu.prior.k, gpu.env.soft_wrist) == ("random_of_k", 3, True)
   assert gpu.demos.demonstrator == "teleoperation"   # seed 001's demonstrations
   assert len(ev.seen) == 2 and len(ev.unseen) == 4
 

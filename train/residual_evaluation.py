@@ -27,7 +27,8 @@ def env_overrides(cfg: config_dict.ConfigDict, condition: dict | None = None,
   """The PegInsertion overrides of the job's env config under `condition`."""
   e = cfg.env
   out = {"ctrl_dt": e.ctrl_dt, "episode_length": e.episode_length, "scene.timestep": e.timestep,
-         "action_scale.position": e.action_scale, "audio": bool(e.audio or audio)}
+         "action_scale.position": e.action_scale, "audio": bool(e.audio or audio),
+         "scene.soft_wrist": bool(e.soft_wrist)}
   return {**out, **(condition or {})}
 
 

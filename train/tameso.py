@@ -34,7 +34,7 @@ from train import peg_memory, ppo, residual_evaluation, run_directory, user_erro
 from train.residual_report import fmt_rate
 from train.stage_timer import stage
 
-FIXED_KEYS = ("seed", "env", "task", "prior", "demos.embodiment", "encoders", "soft_wrist")
+FIXED_KEYS = ("seed", "env", "task", "prior", "demos.embodiment", "encoders")
 OBJECTIVES = ("masked", "autoencoder")
 # seed 001: Table 1 (seen, 5 trials from each of four starts) and Table 3 (unseen, masked)
 SEED_TABLE_1 = {("unmasked", "peg 15 mm"): (10, 20), ("unmasked", "peg 20 mm"): (15, 20),
@@ -69,14 +69,10 @@ def check_config(cfg: config_dict.ConfigDict) -> None:
     raise ValueError("evaluation.seen must hold at least one condition (Table 1)")
 
 
-def env_overrides(cfg, condition: dict | None = None) -> dict:
-  return {**residual_evaluation.env_overrides(cfg, condition), "scene.soft_wrist": cfg.soft_wrist}
-
-
 def build_priors(cfg, workdir: str, command: str) -> dict[str, task.Prior]:
   """encoder name -> its retrieval prior, the encoder trained (or resumed, or loaded) in
   workdir/encoders/<name> on the robot-rate demonstrations they share."""
-  base = envs.make("PegInsertion", **env_overrides(cfg))
+  base = envs.make("PegInsertion", **residual_evaluation.env_overrides(cfg))
   priors = {}
   for name, objective in cfg.encoders.items():
     one = config_dict.ConfigDict(cfg.to_dict())
@@ -117,8 +113,9 @@ def evaluate(cfg, priors: dict, workdir: str, progress: bool = True) -> list[dic
   keys = [jax.random.split(jax.random.PRNGKey(cfg.seed + 10_000 + d), ev.episodes_per_direction)
           for d in range(len(ev.directions))]
   for group in evaluation.scene_groups(conditions, RUNTIME_RANDOMIZATION):
-    base = envs.make("PegInsertion", **env_overrides(cfg, group[0][1]))
-    runs = [(split, condition, residual_evaluation.runtime_values(env_overrides(cfg, condition)))
+    base = envs.make("PegInsertion", **residual_evaluation.env_overrides(cfg, group[0][1]))
+    runs = [(split, condition,
+             residual_evaluation.runtime_values(residual_evaluation.env_overrides(cfg, condition)))
             for split, condition in group]
     for name, prior in priors.items():
       mine = [run for run in runs if wanted(run[0], name)
@@ -186,7 +183,7 @@ def report_markdown(report: dict) -> str:
   lines = ["# TaMeSo-bot closed loop (seed 001, Tables 1 and 3): report", "",
            f"Device: {report['device']}. Wall time: {report['wall_seconds']:.0f} s. The "
            f"retrieval-only policy (mode {cfg['prior']['mode']}, k = {cfg['prior']['k']}), soft "
-           f"wrist {'on' if cfg['soft_wrist'] else 'off'}, {ev['episodes_per_direction']} "
+           f"wrist {'on' if cfg['env']['soft_wrist'] else 'off'}, {ev['episodes_per_direction']} "
            f"episodes from each of {len(ev['directions'])} directions "
            f"({', '.join(f'{math.degrees(d):g}' for d in ev['directions'])} deg) per cell; "
            f"memory: {report['memory']}.", "",
