@@ -60,6 +60,8 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
           batch=300 if gpu else 16,
           embodiment="demonstrator",
           demonstrator="scripted",      # or "teleoperation": a simulated person (issue 57)
+          peg_sizes=(),                 # m; one dataset per peg in <dir>/peg_<mm>mm, () the
+                                        # scene's default peg in <dir> itself
       ),
       # the robot: 10 Hz delta-pose control (MimicTouch runs 5 Hz), 5 ms physics (20
       # substeps), at most 4 mm per step, 8 s episodes

@@ -5,9 +5,10 @@ directions (the hole offset at 0, 90, 180 and 270 deg), the masked encoder again
 unmasked one ("w/o mask": the autoencoder objective) on the seen pegs and the masked one on
 every unseen condition.
 
-The demonstrations, env, encoder and prior settings are `configs/residual.py`'s (the same
-preset), so the two jobs can share a dataset. The CPU default is small: 16
-demonstrations, 4 episodes per direction, the 20 mm peg seen and the 3 deg hole tilt
+The env, encoder and prior settings are `configs/residual.py`'s (the same preset); the
+memory is the seed's: teleoperated on the robot itself, soft wrist on, 150 demonstrations
+each of the 15 and 20 mm pegs. The CPU default is small: 16 demonstrations of the 20 mm
+peg, 4 episodes per direction, the 20 mm peg seen and the 3 deg hole tilt
 unseen. `configs/tameso.py:gpu` is the seed's table: 15 and 20 mm seen; 25 mm, 10 mm,
 15 mm with a 3 deg tilt and 15 mm with a 10 deg misalignment unseen; 250 episodes per
 direction (1000 per cell).
@@ -50,8 +51,12 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
   )
   cfg.prior.update(mode="random_of_k", k=3, encoder="masked_trajectory")
   del cfg.env["train_randomization"]   # no training env here: retrieval only
-  cfg.env.soft_wrist = True   # TaMeSo-bot's soft wrist on the robot (the demonstrator has none)
-  # seed 001 recorded teleoperated demonstrations: the simulated teleoperator, never
-  # repeating itself, into a dataset of its own
-  cfg.demos.update(demonstrator="teleoperation", dir="data/peg_teleoperation")
+  cfg.env.soft_wrist = True   # TaMeSo-bot's soft wrist on the robot
+  # seed 001 teleoperated the robot it deploys, soft wrist on, 150 demonstrations each of
+  # the 15 and 20 mm pegs: the simulated teleoperator (never repeating itself) on the robot
+  # embodiment, which records with the env's soft wrist. The CPU memory is the 20 mm peg.
+  cfg.demos.update(demonstrator="teleoperation", embodiment="robot",
+                   dir="data/tameso_teleoperation",
+                   peg_sizes=(0.015, 0.020) if gpu else (0.020,),
+                   episodes=150 if gpu else 16, batch=150 if gpu else 16)
   return cfg

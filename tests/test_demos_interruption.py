@@ -65,6 +65,8 @@ def fake_rollout(monkeypatch):
   peg = sources.get("PegInsertion")
   monkeypatch.setitem(sources.SOURCES, "PegInsertion", dataclasses.replace(
       peg, make_run=lambda env, cfg, steps: Run(), record=episodes))
+  monkeypatch.setattr(sources, "TELEOPERATION", dataclasses.replace(
+      sources.TELEOPERATION, make_run=lambda env, cfg, steps: Run(), record=episodes))
   write = ep.write_episode
 
   def write_or_interrupt(path, episode, attrs):
@@ -345,3 +347,50 @@ def test_sigkill_at_random_points_leaves_a_complete_or_refused_dataset(tmp_path)
     assert manifest.temporary_files(out) == []
   print(f"warm run {whole:.0f} s; (when, resumed, killed, temporaries left, state):", outcomes)
   assert sum(o[2] for o in outcomes) >= 4, outcomes   # most runs were really killed
+
+
+def test_tameso_memory_is_one_robot_dataset_per_peg_recorded_with_the_soft_wrist(
+    tmp_path, capsys, fake_rollout):
+  from configs import tameso as tameso_config
+  from train import peg_memory
+  cfg = tameso_config.get_config()
+  cfg.demos.update(dir=str(tmp_path / "memory"), peg_sizes=(0.015, 0.020), episodes=3, batch=3)
+  commands = peg_memory.ensure_demos(cfg, audio=False, progress=False, job="tameso").split("; ")
+  capsys.readouterr()
+  dirs = [str(tmp_path / "memory" / "peg_15mm"), str(tmp_path / "memory" / "peg_20mm")]
+  assert peg_memory.dataset_dirs(cfg) == dirs
+  for i, (directory, size) in enumerate(zip(dirs, (0.015, 0.020))):
+    plan = manifest.read_plan(directory)
+    assert plan["overrides"] == {"scene.soft_wrist": True, "scene.peg_size": size}
+    assert (plan["embodiment"], plan["demonstrator"], plan["seed"]) == ("robot",
+                                                                        "teleoperation", i)
+    # the command the job prints makes the same dataset from the CLI
+    again = str(tmp_path / f"cli_{i}")
+    args = commands[i].split()[3:]
+    args[args.index("--out") + 1] = again
+    assert demos.main(args) == 0
+    capsys.readouterr()
+    fixed = lambda p: {k: p[k] for k in demos.FIXED + ("episodes", "demonstrator")}
+    assert fixed(manifest.read_plan(again)) == fixed(plan)
+  memory = retarget.load_robot_rate(dirs, ctrl_dt=0.1, action_scale=0.004)
+  one = [retarget.load_robot_rate(d, ctrl_dt=0.1, action_scale=0.004) for d in dirs]
+  assert len(memory.length) == sum(len(m.length) for m in one) == 4   # episodes 0 and 2 of 3
+  np.testing.assert_array_equal(memory.action[len(one[0].length), :one[1].length[0]],
+                                one[1].action[0, :one[1].length[0]])
+  text = peg_memory.memory_distribution(cfg)
+  assert text.startswith("pegs 15 and 20 mm (3 demonstrations each), hole offset ")
+  assert text.endswith("soft wrist on")
+  # the same directories under a rigid wrist are another memory: refused, naming the change
+  cfg.env.soft_wrist = False
+  assert peg_memory.recording_overrides(cfg)[0] == {"scene.peg_size": 0.015}
+  with pytest.raises(ValueError, match=r"peg_15mm was made with other settings \(scene: "
+                                       r"dataset \{'scene.peg_size': 0.015, "
+                                       r"'scene.soft_wrist': True\}, config \{'scene.peg_size': "
+                                       r"0.015, 'scene.soft_wrist': False\}"):
+    peg_memory.ensure_demos(cfg, audio=False, progress=False, job="tameso")
+  # a demonstrator's hand has no soft wrist, whatever the robot's
+  cfg.env.soft_wrist, cfg.demos.embodiment, cfg.demos.peg_sizes = True, "demonstrator", ()
+  assert peg_memory.recording_overrides(cfg) == [{}]
+  cfg.demos.peg_sizes = (0.015, 15.0)
+  with pytest.raises(ValueError, match=r"demos.peg_sizes must be peg diameters in m"):
+    peg_memory.ensure_demos(cfg, audio=False, progress=False)

@@ -55,6 +55,9 @@ def test_both_presets_pass_and_the_gpu_one_is_the_seeds_table():
   np.testing.assert_allclose(np.degrees(ev.directions), [0, 90, 180, 270])
   assert (gpu.prior.mode, gpu.prior.k, gpu.env.soft_wrist) == ("random_of_k", 3, True)
   assert gpu.demos.demonstrator == "teleoperation"   # seed 001's demonstrations
+  # on the robot it deploys (soft wrist on), 150 each of the 15 and 20 mm pegs
+  assert (gpu.demos.embodiment, gpu.demos.peg_sizes, gpu.demos.episodes) == (
+      "robot", (0.015, 0.020), 150)
   assert len(ev.seen) == 2 and len(ev.unseen) == 4
 
 

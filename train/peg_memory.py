@@ -13,7 +13,7 @@ from mjx_tactile.datasets import manifest, retarget, windows
 from models import encoder_prior
 from models import masked_trajectory_encoder as mte
 from tasks import residual_insertion as task
-from train import masked_encoder
+from train import masked_encoder, residual_evaluation
 
 
 def check_override_keys(argv: list[str], config: config_dict.ConfigDict) -> None:
@@ -25,38 +25,97 @@ def check_override_keys(argv: list[str], config: config_dict.ConfigDict) -> None
     raise SystemExit(str(e)) from None
 
 
-def ensure_demos(cfg: config_dict.ConfigDict, audio: bool, progress: bool = True,
-                 job: str = "residual") -> str:
-  """The complete demonstrations in `cfg.demos.dir`, generated when absent; returns the
-  command that makes them. An interrupted or changed dataset, or one made with another
-  `demos.episodes`, `demos.embodiment` or `demos.demonstrator` (default scripted), is
-  refused before any compute."""
+def recording_overrides(cfg: config_dict.ConfigDict, audio: bool = False) -> list[dict]:
+  """The env overrides of each dataset of the memory, one per `demos.peg_sizes` entry (one
+  dataset of the scene's default peg where it is empty). The robot embodiment records on
+  the robot as the job configures it, so with its soft wrist where `env.soft_wrist` is on
+  (seed 001 teleoperated the robot it deploys); a demonstrator's hand has no soft wrist."""
+  d = cfg.demos
+  base = {"audio": True} if audio else {}
+  if d.embodiment == "robot" and cfg.env.get("soft_wrist", False):
+    base["scene.soft_wrist"] = True
+  sizes = tuple(d.get("peg_sizes", ()))
+  return [{**base, "scene.peg_size": float(size)} for size in sizes] if sizes else [base]
+
+
+def dataset_dirs(cfg: config_dict.ConfigDict) -> list[str]:
+  """The memory's dataset directories: `demos.dir` itself, or with `demos.peg_sizes` one
+  subdirectory per peg, `<dir>/peg_<mm>mm`."""
+  sizes = tuple(cfg.demos.get("peg_sizes", ()))
+  if not sizes:
+    return [cfg.demos.dir]
+  return [os.path.join(cfg.demos.dir, f"peg_{size * 1e3:g}mm") for size in sizes]
+
+
+def _check_peg_sizes(sizes) -> None:
+  if any(not isinstance(s, (int, float)) or not 0.0 < s < 0.1 for s in sizes):
+    raise ValueError(f"demos.peg_sizes must be peg diameters in m (0 < size < 0.1), got "
+                     f"{tuple(sizes)}")
+  if len(set(sizes)) != len(sizes):
+    raise ValueError(f"demos.peg_sizes lists a size twice: {tuple(sizes)}")
+
+
+def _demos_command(cfg, out: str, overrides: dict, seed: int) -> str:
   d = cfg.demos
   demonstrator = d.get("demonstrator", "scripted")
-  command = (f"python -m mjx_tactile.demos --env PegInsertion --embodiment {d.embodiment} "
-             f"--episodes {d.episodes} --batch {d.batch} --out {d.dir}"
-             + (f" --demonstrator {demonstrator}" if demonstrator != "scripted" else "")
-             + (" --set audio=true" if audio else ""))
-  if not os.path.isdir(d.dir) or not os.listdir(d.dir):
-    if not d.generate:
-      raise FileNotFoundError(f"no demonstrations at {d.dir}; create them with: {command}")
-    from mjx_tactile import demos as demos_cli
-    print(f"[{job}] generating {d.episodes} demonstrations: {command}")
-    demos_cli.generate("PegInsertion", d.episodes, d.embodiment, d.dir, d.batch, cfg.seed,
-                       {"audio": True} if audio else {}, {}, progress=progress,
-                       demonstrator=demonstrator)
-  manifest.check_dataset(d.dir)
-  plan = manifest.read_plan(d.dir) or {}
-  # datasets planned before there was a choice of demonstrator are scripted ones
-  recorded = {**{"demonstrator": "scripted"}, **plan}
-  differ = [f"demos.{k}: dataset {recorded[k]!r}, config {want!r}"
-            for k, want in (("episodes", d.episodes), ("embodiment", d.embodiment),
-                            ("demonstrator", demonstrator))
-            if k in recorded and recorded[k] != want]
-  if differ:
-    raise ValueError(f"{d.dir} was made with other settings ({'; '.join(differ)}); set "
-                     f"demos.dir to a new directory, or regenerate it with: {command} --overwrite")
-  return command
+  sets = " ".join(f"{k}={str(v).lower() if isinstance(v, bool) else v}"
+                  for k, v in overrides.items())
+  return (f"python -m mjx_tactile.demos --env PegInsertion --embodiment {d.embodiment} "
+          f"--episodes {d.episodes} --batch {d.batch} --out {out}"
+          + (f" --demonstrator {demonstrator}" if demonstrator != "scripted" else "")
+          + (f" --seed {seed}" if seed else "") + (f" --set {sets}" if sets else ""))
+
+
+def ensure_demos(cfg: config_dict.ConfigDict, audio: bool, progress: bool = True,
+                 job: str = "residual") -> str:
+  """The complete demonstrations of every dataset of the memory (`dataset_dirs`), each
+  generated when absent; returns the commands that make them ("; "-joined). An interrupted
+  or changed dataset, or one made with another `demos.episodes`, `demos.embodiment`,
+  `demos.demonstrator` (default scripted), peg or soft wrist, is refused before any
+  compute. Dataset i is recorded with seed `seed + i`, so two pegs do not share starts."""
+  d = cfg.demos
+  demonstrator = d.get("demonstrator", "scripted")
+  _check_peg_sizes(tuple(d.get("peg_sizes", ())))
+  commands = []
+  for i, (out, overrides) in enumerate(zip(dataset_dirs(cfg), recording_overrides(cfg, audio))):
+    seed = cfg.seed + i
+    command = _demos_command(cfg, out, overrides, seed)
+    commands.append(command)
+    if not os.path.isdir(out) or not os.listdir(out):
+      if not d.generate:
+        raise FileNotFoundError(f"no demonstrations at {out}; create them with: {command}")
+      from mjx_tactile import demos as demos_cli
+      print(f"[{job}] generating {d.episodes} demonstrations: {command}")
+      demos_cli.generate("PegInsertion", d.episodes, d.embodiment, out, d.batch, seed,
+                         overrides, {}, progress=progress, demonstrator=demonstrator)
+    manifest.check_dataset(out)
+    plan = manifest.read_plan(out) or {}
+    # datasets planned before there was a choice of demonstrator are scripted ones
+    recorded = {**{"demonstrator": "scripted"}, **plan}
+    # the peg and wrist that make the memory; audio is checked where a modality needs it
+    scene = lambda o: {k: v for k, v in residual_evaluation.resolved(o).items()
+                       if k in ("scene.peg_size", "scene.soft_wrist")}
+    wanted = (("episodes", d.episodes), ("embodiment", d.embodiment),
+              ("demonstrator", demonstrator))
+    differ = [f"demos.{k}: dataset {recorded[k]!r}, config {want!r}" for k, want in wanted
+              if k in recorded and recorded[k] != want]
+    if "overrides" in recorded and scene(recorded["overrides"]) != scene(overrides):
+      differ.append(f"scene: dataset {scene(recorded['overrides'])}, config {scene(overrides)}")
+    if differ:
+      raise ValueError(f"{out} was made with other settings ({'; '.join(differ)}); set "
+                       f"demos.dir to a new directory, or regenerate it with: {command} "
+                       "--overwrite")
+  return "; ".join(commands)
+
+
+def memory_distribution(cfg: config_dict.ConfigDict) -> str:
+  """What the memory's demonstrations cover, in words (the env's defaults otherwise)."""
+  texts = [residual_evaluation.training_distribution(o) for o in recording_overrides(cfg)]
+  if len(texts) == 1:
+    return texts[0]
+  sizes = [f"{s * 1e3:g}" for s in cfg.demos.peg_sizes]
+  rest = texts[0].split(", ", 1)[1]
+  return f"pegs {' and '.join(sizes)} mm ({cfg.demos.episodes} demonstrations each), {rest}"
 
 
 def train_encoder(cfg, demos, ctrl_dt: float,
@@ -89,12 +148,13 @@ def train_encoder(cfg, demos, ctrl_dt: float,
 
 
 def build_prior(cfg, base, modality: str, command: str, job: str = "residual") -> task.Prior:
-  demos = retarget.load_robot_rate(cfg.demos.dir, base.config.ctrl_dt,
+  demos = retarget.load_robot_rate(dataset_dirs(cfg), base.config.ctrl_dt,
                                    base.config.action_scale.position)
   if modality in ("A", "T+A") and demos.audio is None:
+    audio_commands = [_demos_command(cfg, out, overrides, cfg.seed + i) for i, (out, overrides)
+                      in enumerate(zip(dataset_dirs(cfg), recording_overrides(cfg, True)))]
     raise ValueError(f"{cfg.demos.dir} holds no audio, which modality {modality!r} needs; "
-                     f"record it with: {command.split(' --set')[0]} --set audio=true "
-                     "(into a new directory)")
+                     f"record it with: {'; '.join(audio_commands)} (into a new demos.dir)")
   if cfg.prior.encoder not in ("none", "masked_trajectory"):
     raise ValueError("prior.encoder must be 'none' or 'masked_trajectory', got "
                      f"{cfg.prior.encoder!r}")

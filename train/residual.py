@@ -38,7 +38,9 @@ from train import (
 )
 from train.stage_timer import stage
 
-FIXED_KEYS = ("seed", "env", "task", "prior", "ppo", "demos.embodiment")
+# the memory's datasets too: the encoder's robot-rate copy in the workdir is made from them
+FIXED_KEYS = ("seed", "env", "task", "prior", "ppo", "demos.dir", "demos.peg_sizes",
+              "demos.embodiment", "demos.demonstrator", "demos.episodes")
 
 _CONFIG = config_flags.DEFINE_config_file("config", "configs/residual.py")
 _RESUME = flags.DEFINE_bool("resume", False,

@@ -48,7 +48,7 @@ def training_env_overrides(cfg: config_dict.ConfigDict, audio: bool = False) -> 
   return {**env_overrides(cfg, None, audio), **train}
 
 
-def _resolved(overrides: dict) -> dict:
+def resolved(overrides: dict) -> dict:
   """The peg size, soft wrist and randomization values that PegInsertion `overrides` make
   (unset ones at the env's defaults), under their override names."""
   base = peg_insertion.default_config()
@@ -60,7 +60,7 @@ def _resolved(overrides: dict) -> dict:
 def _ranges(overrides: dict) -> dict:
   """{variable: (low, high)} of the peg size, hole tilt and grasp misalignment that
   PegInsertion `overrides` make."""
-  v = _resolved(overrides)
+  v = resolved(overrides)
   span = lambda field: (v[f"randomization.{field}_min"], v[f"randomization.{field}_max"])
   return {"peg size": (v["scene.peg_size"],) * 2, "hole tilt": span("hole_tilt"),
           "grasp misalignment": span("grasp_misalignment")}
@@ -84,7 +84,7 @@ def check_unseen_outside_training(cfg: config_dict.ConfigDict) -> None:
 
 def training_distribution(overrides: dict) -> str:
   """What PegInsertion `overrides` randomise, in words, every variable stated."""
-  v = _resolved(overrides)
+  v = resolved(overrides)
   angle = lambda field: _degrees(v[f"randomization.{field}_min"],
                                  v[f"randomization.{field}_max"])
   return (f"peg {v['scene.peg_size'] * 1e3:g} mm, hole offset "

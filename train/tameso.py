@@ -34,7 +34,8 @@ from train import peg_memory, ppo, residual_evaluation, run_directory, user_erro
 from train.residual_report import fmt_rate
 from train.stage_timer import stage
 
-FIXED_KEYS = ("seed", "env", "task", "prior", "demos.embodiment", "encoders")
+FIXED_KEYS = ("seed", "env", "task", "prior", "encoders", "demos.dir", "demos.peg_sizes",
+              "demos.embodiment", "demos.demonstrator", "demos.episodes")
 OBJECTIVES = ("masked", "autoencoder")
 # seed 001: Table 1 (seen, 5 trials from each of four starts) and Table 3 (unseen, masked)
 SEED_TABLE_1 = {("unmasked", "peg 15 mm"): (10, 20), ("unmasked", "peg 20 mm"): (15, 20),
@@ -230,9 +231,10 @@ def run(cfg: config_dict.ConfigDict, progress: bool = True) -> dict:
   with stage("tameso", "evaluation"):
     results = evaluate(cfg, priors, workdir, progress)
   memory = next(iter(priors.values())).policy
-  training = residual_evaluation.training_distribution({})   # ensure_demos: the defaults
+  training = peg_memory.memory_distribution(cfg)
   report = {"config": cfg.to_dict(), "results": results, "training": training,
-            "memory": f"{memory.size} steps of {cfg.demos.dir} ({cfg.demos.embodiment})",
+            "memory": f"{memory.size} steps of {cfg.demos.dir} ({cfg.demos.embodiment}, "
+                      f"{cfg.demos.demonstrator})",
             "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}",
             "wall_seconds": time.perf_counter() - t_start}
   files.write_json(os.path.join(workdir, "results.json"), report, indent=2)

@@ -9,6 +9,7 @@ a real robot.
 """
 
 import os
+from collections.abc import Sequence
 
 import numpy as np
 from flax import struct
@@ -82,29 +83,33 @@ def robot_rate_episode(arrays: dict, attrs: dict, ctrl_dt: float, action_scale: 
   return out
 
 
-def load_robot_rate(directory: str, ctrl_dt: float, action_scale: float, robot_name: str = "robot",
-                    successful_only: bool = True) -> RobotRateDemos:
-  """Every (successful) episode of the complete dataset in `directory` (its manifest is
-  checked first), on the robot grid, padded to one length."""
-  files = manifest.check_dataset(directory)
+def load_robot_rate(directory: str | Sequence[str], ctrl_dt: float, action_scale: float,
+                    robot_name: str = "robot", successful_only: bool = True) -> RobotRateDemos:
+  """Every (successful) episode of the complete dataset in `directory`, or of every
+  dataset in a list of them, in order (each manifest is checked first), on the robot grid,
+  padded to one length."""
+  directories = [directory] if isinstance(directory, str) else list(directory)
   robot = embodiments.get(robot_name)
-  episodes, hole, success = [], [], []
-  for path in files:
-    arrays, attrs = episode_files.read_episode(path)
-    if attrs["scene"] != "PegInsertion":
-      raise episode_files.EpisodeError(
-          f"{path}: a {attrs['scene']} episode; robot-rate demonstrations (tactile memory, "
-          "the residual task) are made from PegInsertion datasets")
-    if successful_only and not attrs["success"]:
-      continue
-    demonstrator = embodiments.get(str(attrs["embodiment"]))
-    episodes.append(robot_rate_episode(arrays, attrs, ctrl_dt, action_scale, demonstrator,
-                                       robot))
-    hole.append(np.asarray(attrs["hole_pos"]))
-    success.append(bool(attrs["success"]))
+  episodes, hole, success, total = [], [], [], 0
+  for one in directories:
+    files = manifest.check_dataset(one)
+    total += len(files)
+    for path in files:
+      arrays, attrs = episode_files.read_episode(path)
+      if attrs["scene"] != "PegInsertion":
+        raise episode_files.EpisodeError(
+            f"{path}: a {attrs['scene']} episode; robot-rate demonstrations (tactile memory, "
+            "the residual task) are made from PegInsertion datasets")
+      if successful_only and not attrs["success"]:
+        continue
+      demonstrator = embodiments.get(str(attrs["embodiment"]))
+      episodes.append(robot_rate_episode(arrays, attrs, ctrl_dt, action_scale, demonstrator,
+                                         robot))
+      hole.append(np.asarray(attrs["hole_pos"]))
+      success.append(bool(attrs["success"]))
   if not episodes:
-    raise ValueError(f"{directory}: none of its {len(files)} episodes succeeded; a prior "
-                     "needs successful demonstrations")
+    raise ValueError(f"{', '.join(directories)}: none of its {total} episodes succeeded; a "
+                     "prior needs successful demonstrations")
   has_audio = all("audio" in e for e in episodes)
   length = np.array([len(e["action"]) for e in episodes])
   t = int(length.max())
