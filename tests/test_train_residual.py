@@ -1,6 +1,7 @@
 """train.residual, the main job: its CLI, its workdir, its stages in order, and the
 masked-trajectory-encoder prior it trains."""
 
+import json
 import os
 import pathlib
 import subprocess
@@ -66,6 +67,23 @@ def test_a_workdir_of_another_config_is_refused_naming_the_key(tmp_path):
   run_directory.claim(str(tmp_path), cfg, residual.FIXED_KEYS, "workdir")   # the same config: fine
   cfg.ppo.num_envs = 64
   with pytest.raises(ValueError, match=r"ppo\.num_envs: workdir 32, config 64"):
+    run_directory.claim(str(tmp_path), cfg, residual.FIXED_KEYS, "workdir")
+  # another memory is another run: its robot-rate copy and encoder would be stale
+  cfg.ppo.num_envs, cfg.demos.dir = 32, "data/other"
+  with pytest.raises(ValueError, match=r"demos\.dir: workdir 'data/peg_demonstrator', config "
+                                       r"'data/other'"):
+    run_directory.claim(str(tmp_path), cfg, residual.FIXED_KEYS, "workdir")
+  cfg.demos.dir = "data/peg_demonstrator"
+  # a workdir made before demos.peg_sizes existed had the default peg: it resumes; another
+  # peg list does not
+  path = tmp_path / "config.json"
+  saved = json.loads(path.read_text())
+  del saved["demos"]["peg_sizes"]
+  path.write_text(json.dumps(saved))
+  run_directory.claim(str(tmp_path), cfg, residual.FIXED_KEYS, "workdir")
+  path.write_text(json.dumps(saved))
+  cfg.demos.peg_sizes = (0.015,)
+  with pytest.raises(ValueError, match=r"demos\.peg_sizes: workdir \[\], config \[0\.015\]"):
     run_directory.claim(str(tmp_path), cfg, residual.FIXED_KEYS, "workdir")
 
 

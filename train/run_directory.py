@@ -13,12 +13,19 @@ from ml_collections import config_dict
 
 from core import dotted, files
 
+# keys added to the jobs' configs after runs were made, with the value those runs had: an
+# older config.json that lacks one still resumes (2026-12-24: the memory's pegs)
+ADDED_KEYS = {"demos.peg_sizes": []}
+
 
 def config_mismatches(saved: dict, config: config_dict.ConfigDict, fixed: tuple[str, ...],
                       saved_label: str = "checkpoint") -> list[str]:
   """'key: <saved_label> A, config B' for each dotted key under a `fixed` prefix whose
-  value in `saved` (a config.json) differs from `config`'s."""
+  value in `saved` (a config.json; an ADDED_KEYS key it lacks at its old value) differs
+  from `config`'s."""
   old = dotted.flatten(saved)
+  if old.get("demos.dir") is not None:   # a job config with a memory
+    old = {**ADDED_KEYS, **old}
   new = dotted.flatten(json.loads(json.dumps(config.to_dict(), default=list)))
   return [f"{k}: {saved_label} {old.get(k)!r}, config {new.get(k)!r}"
           for k in sorted(set(old) | set(new))
