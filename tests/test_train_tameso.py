@@ -88,6 +88,12 @@ def test_the_report_puts_the_seeds_numbers_beside_ours():
   # by direction: 5 episodes each, the successes filling the first directions
   assert "| masked | seen | peg 15 mm | 100% | 100% | 100% | 0% |" in text
   assert "Training distribution (the memory's demonstrations): peg 20 mm." in text
+  assert "Wall time: 1 s. The " in text
+  resumed = tameso.report_markdown({"config": cfg.to_dict(), "results": results, "memory": "m",
+                                    "training": "peg 20 mm", "device": "cpu",
+                                    "wall_seconds": 1.0, "cells_from_earlier_calls": 2})
+  assert ("Wall time: 1 s (this call's; 2 of its 3 cells came from earlier calls, kept in "
+          "cells.json). The ") in resumed
 
 
 def test_an_unknown_override_lists_the_valid_keys():
@@ -124,6 +130,7 @@ def test_the_evaluation_passes_each_direction_and_resumes_at_the_next_cell(tmp_p
   stop_at = [6]   # the second cell's second direction
   with pytest.raises(KeyboardInterrupt):
     tameso.evaluate(cfg, priors, str(tmp_path), progress=False)
+  assert len(tameso._saved_cells(cfg, str(tmp_path))[1]) == 1
   calls.clear(), compiled.clear()
   stop_at[0] = -1
   results = tameso.evaluate(cfg, priors, str(tmp_path), progress=False)

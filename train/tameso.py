@@ -92,6 +92,16 @@ def _cell_key(name: str, split: str, condition: dict) -> str:
   return f"{name} | {split} | {residual_evaluation.condition_name(condition)}"
 
 
+def _saved_cells(cfg, workdir: str) -> tuple[dict, dict]:
+  """(the evaluation settings, the cells of workdir/cells.json made with them)."""
+  ev = cfg.evaluation
+  settings = {"directions": list(ev.directions), "episodes_per_direction":
+              ev.episodes_per_direction, "seed": cfg.seed}
+  path = os.path.join(workdir, CELLS)
+  saved = files.read_json(path) if os.path.exists(path) else {}
+  return settings, saved.get("cells", {}) if saved.get("settings") == settings else {}
+
+
 def evaluate(cfg, priors: dict, workdir: str, progress: bool = True) -> list[dict]:
   """The prior alone per encoder: the seen conditions with every encoder, the unseen ones
   with the masked one; per (encoder, condition) episodes_per_direction episodes from each
@@ -100,11 +110,8 @@ def evaluate(cfg, priors: dict, workdir: str, progress: bool = True) -> list[dic
   scene whose cells are all done is not compiled), so an interrupted evaluation, or one
   split over several calls, resumes at the next cell."""
   ev = cfg.evaluation
-  settings = {"directions": list(ev.directions), "episodes_per_direction":
-              ev.episodes_per_direction, "seed": cfg.seed}
+  settings, done = _saved_cells(cfg, workdir)
   path = os.path.join(workdir, CELLS)
-  saved = files.read_json(path) if os.path.exists(path) else {}
-  done = saved.get("cells", {}) if saved.get("settings") == settings else {}
   conditions = [("seen", dict(c)) for c in ev.seen] + [("unseen", dict(c)) for c in ev.unseen]
   wanted = lambda split, name: split == "seen" or name == "masked"
   todo = [(name, split, c) for split, c in conditions for name in priors if wanted(split, name)
@@ -178,11 +185,18 @@ def ordering(results: list[dict]) -> list[str]:
   return lines
 
 
+def _earlier(report: dict) -> str:
+  n = report.get("cells_from_earlier_calls", 0)
+  return (f" (this call's; {n} of its {len(report['results'])} cells came from earlier "
+          f"calls, kept in {CELLS})") if n else ""
+
+
 def report_markdown(report: dict) -> str:
   results, cfg = report["results"], report["config"]
   ev = cfg["evaluation"]
   lines = ["# TaMeSo-bot closed loop (seed 001, Tables 1 and 3): report", "",
-           f"Device: {report['device']}. Wall time: {report['wall_seconds']:.0f} s. The "
+           f"Device: {report['device']}. Wall time: {report['wall_seconds']:.0f} s"
+           f"{_earlier(report)}. The "
            f"retrieval-only policy (mode {cfg['prior']['mode']}, k = {cfg['prior']['k']}), soft "
            f"wrist {'on' if cfg['env']['soft_wrist'] else 'off'}, {ev['episodes_per_direction']} "
            f"episodes from each of {len(ev['directions'])} directions "
@@ -229,6 +243,7 @@ def run(cfg: config_dict.ConfigDict, progress: bool = True) -> dict:
     command = peg_memory.ensure_demos(cfg, False, progress, "tameso")
   priors = build_priors(cfg, workdir, command)
   with stage("tameso", "evaluation"):
+    earlier = len(_saved_cells(cfg, workdir)[1])
     results = evaluate(cfg, priors, workdir, progress)
   memory = next(iter(priors.values())).policy
   training = peg_memory.memory_distribution(cfg)
@@ -236,7 +251,8 @@ def run(cfg: config_dict.ConfigDict, progress: bool = True) -> dict:
             "memory": f"{memory.size} steps of {cfg.demos.dir} ({cfg.demos.embodiment}, "
                       f"{cfg.demos.demonstrator})",
             "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}",
-            "wall_seconds": time.perf_counter() - t_start}
+            "wall_seconds": time.perf_counter() - t_start,
+            "cells_from_earlier_calls": min(earlier, len(results))}
   files.write_json(os.path.join(workdir, "results.json"), report, indent=2)
   files.write_text(os.path.join(workdir, "report.md"), report_markdown(report))
   print(f"[tameso] total wall time {report['wall_seconds']:.0f} s; report: "
