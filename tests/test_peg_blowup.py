@@ -10,6 +10,8 @@ with the grasp's former inertia (0.01 kg, 1e-4 kg m^2) blows up in most episodes
 with the soft wrist's former one (0.02 kg, 1e-4 kg m^2) in every episode: the controls.
 """
 
+import functools
+
 import jax
 import mujoco
 import numpy as np
@@ -21,11 +23,27 @@ RESIDUAL_ENV = {"ctrl_dt": 0.1, "episode_length": 80, "scene.timestep": 0.005,
                 "action_scale.position": 0.004, "scene.peg_size": 0.010}
 
 
-def push_and_wiggle_blowups(overrides: dict, episodes: int, seed: int = 0) -> int:
+# inertia only: the reset's positions, controls and mocap poses do not depend on them
+ARMATURE = ("scene.grasp_armature_translation", "scene.grasp_armature_rotation",
+            "scene.wrist_armature_translation", "scene.wrist_armature_rotation")
+
+
+@functools.lru_cache
+def _reset_states(scene: tuple, batch: int, seed: int):
+  """The env's resets of `batch` episodes (host arrays), one compile per scene; a control
+  that differs in armature only reuses its stable twin's."""
+  env = envs.make("PegInsertion", **{**RESIDUAL_ENV, **dict(scene)})
+  return jax.device_get(jax.jit(jax.vmap(env.reset))(
+      jax.random.split(jax.random.PRNGKey(seed), batch)).pipeline_state)
+
+
+def push_and_wiggle_blowups(overrides: dict, episodes: int, seed: int = 0,
+                            reset_batch: int | None = None) -> int:
+  """Blow-ups in `episodes` probes from the first `episodes` of `reset_batch` resets."""
   env = envs.make("PegInsertion", **{**RESIDUAL_ENV, **overrides})
   m, cfg = env.mj_model, env.config
-  starts = jax.device_get(jax.jit(jax.vmap(env.reset))(
-      jax.random.split(jax.random.PRNGKey(seed), episodes)).pipeline_state)
+  scene = tuple(sorted((k, v) for k, v in overrides.items() if k not in ARMATURE))
+  starts = _reset_states(scene, max(episodes, reset_batch or 0), seed)
   hand = np.asarray(env._hand_ctrl)
   scale = np.array([cfg.action_scale.position] * 3 + [cfg.action_scale.rotation] * 3)
   tip = m.site("peg_tip").id
@@ -63,7 +81,8 @@ def test_the_10mm_peg_never_blows_up_in_200_episodes_at_5ms():
 def test_the_probe_finds_the_former_grasp_inertia_unstable(tmp_path, monkeypatch):
   monkeypatch.chdir(tmp_path)   # MuJoCo writes its instability warnings to ./MUJOCO_LOG.TXT
   former = {"scene.grasp_armature_translation": 0.01, "scene.grasp_armature_rotation": 1e-4}
-  assert push_and_wiggle_blowups(former, 20) >= 5   # the probe: 168 of 200
+  # the resets of the test above (one compile): the probe gave 168 of 200
+  assert push_and_wiggle_blowups(former, 20, reset_batch=200) >= 5
 
 
 @pytest.mark.slow   # ~25 s, most of it the batched reset's compile
@@ -78,4 +97,5 @@ def test_the_probe_finds_the_former_wrist_inertia_unstable(tmp_path, monkeypatch
   monkeypatch.chdir(tmp_path)
   former = {"scene.soft_wrist": True, "scene.wrist_armature_translation": 0.02,
             "scene.wrist_armature_rotation": 1e-4}
-  assert push_and_wiggle_blowups(former, 10) == 10   # it diverges at rest: 40 of 40
+  # the resets of the test above: it diverges at rest, 40 of 40
+  assert push_and_wiggle_blowups(former, 10, reset_batch=25) == 10
