@@ -309,7 +309,7 @@ def _run_and_kill(command, out, when, env):
 
 @pytest.mark.slow
 def test_sigkill_at_random_points_leaves_a_complete_or_refused_dataset(tmp_path):
-  """8 SIGKILLs at random points of a tiny generation (3 episodes, one per batch): at a
+  """6 SIGKILLs at random points of a tiny generation (3 episodes, one per batch): at a
   random time, just after a random file landed, or inside a random atomic write. A killed
   directory is resumed by the next run, itself killed at random. After every run the
   dataset is complete, or refused by every loader with a message: never a silent partial."""
@@ -318,18 +318,22 @@ def test_sigkill_at_random_points_leaves_a_complete_or_refused_dataset(tmp_path)
   # a persistent compilation cache: one run compiles the expert rollout, the others load it
   env.setdefault(compilation_cache.ENV_VAR, compilation_cache.DEFAULT_DIR)
   base = [sys.executable, "-m", "mjx_tactile.demos", "--episodes", "3", "--batch", "1", *TINY]
-  t = time.monotonic()
-  assert not _run_and_kill(base + ["--out", str(tmp_path / "warm")], str(tmp_path / "warm"),
-                           ("file", 99, 0), env)   # fills the cache; not killed
-  whole = time.monotonic() - t
-  _assert_complete(str(tmp_path / "warm"), 3)
+  t, wall = time.monotonic(), time.time()
+  warm = str(tmp_path / "warm")
+  assert not _run_and_kill(base + ["--out", warm], warm, ("file", 99, 0), env)   # fills the
+  whole = time.monotonic() - t                                                  # cache
+  _assert_complete(warm, 3)
+  # a run traces its rollout for most of its first ~15 s and writes only its plan then:
+  # timed kills fall from just before its first episode lands to its end
+  first_file = min(os.path.getmtime(os.path.join(warm, n)) for n in os.listdir(warm)
+                   if n.startswith("episode_")) - wall
   out, outcomes = str(tmp_path / "d0"), []
-  for kill in range(8):   # 20, then 12 until 2026-12-22 (346 s of the full suite's 34 min)
+  for kill in range(6):   # 20, 12, then 8 until 2026-12-24 (185 s of the full suite's 29 min)
     resume = demos.dataset_state(out) == "incomplete"
     if demos.dataset_state(out) == "complete":
       out = str(tmp_path / f"d{kill}")
     command = base + ["--out", out] + (["--resume"] if resume else [])
-    when = rng.choice([("time", rng.uniform(0, whole)),
+    when = rng.choice([("time", rng.uniform(0.8 * first_file, whole)),
                        ("file", rng.randint(1, 8), rng.choice([0.0, rng.uniform(0, 1.0)])),
                        ("tmp", rng.randint(1, 8))])
     killed = _run_and_kill(command, out, when, env)
@@ -345,7 +349,8 @@ def test_sigkill_at_random_points_leaves_a_complete_or_refused_dataset(tmp_path)
     assert not _run_and_kill(base + ["--out", out, "--resume"], out, ("file", 99, 0), env)
     _assert_complete(out, 3)
     assert manifest.temporary_files(out) == []
-  print(f"warm run {whole:.0f} s; (when, resumed, killed, temporaries left, state):", outcomes)
+  print(f"warm run {whole:.0f} s, first file at {first_file:.0f} s; (when, resumed, killed, "
+        "temporaries left, state):", outcomes)
   assert sum(o[2] for o in outcomes) >= 4, outcomes   # most runs were really killed
 
 
