@@ -215,8 +215,9 @@ PY
       --c-envs 0 --eval-envs 0 --job-steps 200 2>&1 | grep -v -E "Warning|^\[bench\]" \
       | tee "$OUT/vttb_speed.txt" ;;
   tameso)     # issue 57: TaMeSo-bot's closed-loop Tables 1 and 3 (configs/tameso.py:gpu) on
-              # its own memory (teleoperated on the robot, soft wrist on, 15 and 20 mm pegs); each finished cell lands in cells.json, so a call
-              # cut by TAMESO_TIMEOUT (default 560 s) is continued by the next on a warm machine;
+              # its own memory (teleoperated on the robot, soft wrist on, 15 and 20 mm pegs);
+              # each finished cell lands in cells.json, so a call cut by TAMESO_TIMEOUT
+              # (default 560 s) is continued by the next on a warm machine;
               # TAMESO_WORK (default runs/gpu_tameso) keeps a TAMESO_ARGS variant apart
     export MJX_TACTILE_JAX_CACHE=$PWD/runs/jax_cache; mkdir -p runs "$OUT/tameso"
     work=${TAMESO_WORK:-runs/gpu_tameso}
