@@ -55,6 +55,20 @@ def _check_peg_sizes(sizes) -> None:
     raise ValueError(f"demos.peg_sizes lists a size twice: {tuple(sizes)}")
 
 
+def _memory_scene(overrides: dict) -> dict:
+  """The peg and wrist that `overrides` record with (the env's defaults where unset)."""
+  return {k: v for k, v in residual_evaluation.resolved(overrides).items()
+          if k in ("scene.peg_size", "scene.soft_wrist")}
+
+
+def _datasets(cfg, audio: bool) -> list[tuple[str, dict, int, str]]:
+  """(directory, env overrides, seed, the command that records it) of each dataset of the
+  memory; dataset i has seed `seed + i`, so two pegs do not share starts."""
+  return [(out, overrides, cfg.seed + i, _demos_command(cfg, out, overrides, cfg.seed + i))
+          for i, (out, overrides) in enumerate(zip(dataset_dirs(cfg),
+                                                   recording_overrides(cfg, audio)))]
+
+
 def _demos_command(cfg, out: str, overrides: dict, seed: int) -> str:
   d = cfg.demos
   demonstrator = d.get("demonstrator", "scripted")
@@ -72,15 +86,12 @@ def ensure_demos(cfg: config_dict.ConfigDict, audio: bool, progress: bool = True
   generated when absent; returns the commands that make them ("; "-joined). An interrupted
   or changed dataset, or one made with another `demos.episodes`, `demos.embodiment`,
   `demos.demonstrator` (default scripted), peg or soft wrist, is refused before any
-  compute. Dataset i is recorded with seed `seed + i`, so two pegs do not share starts."""
+  compute."""
   d = cfg.demos
   demonstrator = d.get("demonstrator", "scripted")
   _check_peg_sizes(tuple(d.get("peg_sizes", ())))
-  commands = []
-  for i, (out, overrides) in enumerate(zip(dataset_dirs(cfg), recording_overrides(cfg, audio))):
-    seed = cfg.seed + i
-    command = _demos_command(cfg, out, overrides, seed)
-    commands.append(command)
+  datasets = _datasets(cfg, audio)
+  for out, overrides, seed, command in datasets:
     if not os.path.isdir(out) or not os.listdir(out):
       if not d.generate:
         raise FileNotFoundError(f"no demonstrations at {out}; create them with: {command}")
@@ -92,20 +103,20 @@ def ensure_demos(cfg: config_dict.ConfigDict, audio: bool, progress: bool = True
     plan = manifest.read_plan(out) or {}
     # datasets planned before there was a choice of demonstrator are scripted ones
     recorded = {**{"demonstrator": "scripted"}, **plan}
-    # the peg and wrist that make the memory; audio is checked where a modality needs it
-    scene = lambda o: {k: v for k, v in residual_evaluation.resolved(o).items()
-                       if k in ("scene.peg_size", "scene.soft_wrist")}
     wanted = (("episodes", d.episodes), ("embodiment", d.embodiment),
               ("demonstrator", demonstrator))
     differ = [f"demos.{k}: dataset {recorded[k]!r}, config {want!r}" for k, want in wanted
               if k in recorded and recorded[k] != want]
-    if "overrides" in recorded and scene(recorded["overrides"]) != scene(overrides):
-      differ.append(f"scene: dataset {scene(recorded['overrides'])}, config {scene(overrides)}")
+    # audio is not compared: it is checked where a modality needs it (build_prior)
+    if "overrides" in recorded:
+      had, want = _memory_scene(recorded["overrides"]), _memory_scene(overrides)
+      if had != want:
+        differ.append(f"scene: dataset {had}, config {want}")
     if differ:
       raise ValueError(f"{out} was made with other settings ({'; '.join(differ)}); set "
                        f"demos.dir to a new directory, or regenerate it with: {command} "
                        "--overwrite")
-  return "; ".join(commands)
+  return "; ".join(command for *_, command in datasets)
 
 
 def memory_distribution(cfg: config_dict.ConfigDict) -> str:
@@ -151,8 +162,7 @@ def build_prior(cfg, base, modality: str, command: str, job: str = "residual") -
   demos = retarget.load_robot_rate(dataset_dirs(cfg), base.config.ctrl_dt,
                                    base.config.action_scale.position)
   if modality in ("A", "T+A") and demos.audio is None:
-    audio_commands = [_demos_command(cfg, out, overrides, cfg.seed + i) for i, (out, overrides)
-                      in enumerate(zip(dataset_dirs(cfg), recording_overrides(cfg, True)))]
+    audio_commands = [command for *_, command in _datasets(cfg, audio=True)]
     raise ValueError(f"{cfg.demos.dir} holds no audio, which modality {modality!r} needs; "
                      f"record it with: {'; '.join(audio_commands)} (into a new demos.dir)")
   if cfg.prior.encoder not in ("none", "masked_trajectory"):

@@ -23,10 +23,8 @@ def config_mismatches(saved: dict, config: config_dict.ConfigDict, fixed: tuple[
   """'key: <saved_label> A, config B' for each dotted key under a `fixed` prefix whose
   value in `saved` (a config.json; an ADDED_KEYS key it lacks at its old value) differs
   from `config`'s."""
-  old = dotted.flatten(saved)
-  if old.get("demos.dir") is not None:   # a job config with a memory
-    old = {**ADDED_KEYS, **old}
   new = dotted.flatten(json.loads(json.dumps(config.to_dict(), default=list)))
+  old = {**{k: v for k, v in ADDED_KEYS.items() if k in new}, **dotted.flatten(saved)}
   return [f"{k}: {saved_label} {old.get(k)!r}, config {new.get(k)!r}"
           for k in sorted(set(old) | set(new))
           if any(k == p or k.startswith(p + ".") for p in fixed) and old.get(k) != new.get(k)]
