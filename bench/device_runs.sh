@@ -7,6 +7,7 @@
 #   VTTB_MODELS=vttb VTTB_ARGS="--config.steps=5000" [VTTB_SEEN=a,b VTTB_UNSEEN=c]
 #     [VTTB_TRAIN_ONLY=1 VTTB_TRAIN_TIMEOUT=s VTTB_PROFILE=1] bash bench/device_runs.sh vttb
 #   [TAMESO_TIMEOUT=s TAMESO_ARGS="--config.x=y"] bash bench/device_runs.sh tameso
+#   [RETRIEVAL_TIMEOUT=s RETRIEVAL_ARGS="--config.x=y"] bash bench/device_runs.sh eval_retrieval
 #   bash bench/device_runs.sh vttb_speed
 #   bash bench/device_runs.sh knn
 #   bash bench/device_runs.sh sim_scaling
@@ -226,5 +227,16 @@ PY
       | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "^I[0-9]{4}|Warning|^$|run/s|ep/s" \
       | tee "$OUT/tameso.log" | tail -40
     cp $work/report.md $work/cells.json "$OUT/tameso/" 2>/dev/null ;;
-  *) echo "usage: $0 first|sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant NAME|vttb|vttb_speed|tameso|knn"; exit 2 ;;
+  eval_retrieval)  # issue 57: seed 001 Tables 5-7 and seed 000 Tables 1-2 offline at the
+                   # seeds' scale (configs/eval_retrieval.py:gpu) on the teleoperator's
+                   # demonstrations; TaMeSo-bot's are the tameso run's memory (recorded
+                   # here when absent); a cut call resumes its encoders when rerun
+    export MJX_TACTILE_JAX_CACHE=$PWD/runs/jax_cache; mkdir -p runs "$OUT/eval_retrieval"
+    timeout ${RETRIEVAL_TIMEOUT:-560} python3 -m train.eval_retrieval \
+      --config=configs/eval_retrieval.py:gpu --config.workdir=runs/gpu_eval_retrieval \
+      --config.tameso.demos.dir=runs/gpu_tameso_demos --config.progress=False $RETRIEVAL_ARGS 2>&1 \
+      | grep --line-buffered -v -E "^I[0-9]{4}|Warning|^$" | tee "$OUT/eval_retrieval.log" | tail -40
+    cp runs/gpu_eval_retrieval/report.md runs/gpu_eval_retrieval/results.json \
+      runs/gpu_eval_retrieval/*.png "$OUT/eval_retrieval/" 2>/dev/null ;;
+  *) echo "usage: $0 first|sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant NAME|vttb|vttb_speed|tameso|eval_retrieval|knn"; exit 2 ;;
 esac

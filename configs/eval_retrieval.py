@@ -1,30 +1,33 @@
-"""`python -m train.eval_retrieval --config=configs/eval_retrieval.py`: offline retrieval
+"""`python -m train.eval_retrieval --config=configs/eval_retrieval.py[:gpu]`: offline retrieval
 evaluation, seed 001 Tables 5-7 (TaMeSo-bot) and seed 000 Tables 1-2 (MimicTouch).
 
-The defaults are a smoke-scale run for 2 CPU cores (about 10 minutes once the datasets
-exist). The papers' scale is
-  --config.tameso.model.content_dim=248 --config.tameso.model.layers=4
-  --config.tameso.model.heads=8 --config.tameso.model.ffn_dim=512
-  --config.tameso.epochs=30 --config.tameso.batch_size=128 --config.tameso.learning_rate=1e-4
-  (seed 001, Table 4) on a dataset of ~300 episodes (`--episodes 300`, full length), and
-  --config.mimictouch.byol.model=<models.byol.default_config()> (ResNet-18 widths,
-  2048-d), 20 database + 10 test sequences (seed 000, appendix H).
+Both run on demonstrations of the simulated teleoperator (`--demonstrator teleoperation`:
+a per-episode style, corrections and searches, no two episodes alike), generated when
+absent. TaMeSo-bot's are `train.tameso`'s memory (configs/tameso.py, the same preset and
+directory): on the robot, soft wrist on. The default is a smoke-scale run for 2 CPU cores:
+16 demonstrations of the 20 mm peg, tiny encoders. `:gpu` is the seeds' scale: the masked
+encoder of seed 001's Table 4 (d = 256, 4 layers, 8 heads, 30 epochs, batch 128, lr 1e-4)
+on its 300 demonstrations (150 each of the 15 and 20 mm pegs), and seed 000's BYOL /
+BYOL-A (ResNet-18 widths, 2048-d) with 20 database and 10 test sequences (appendix H).
 """
 
 from ml_collections import config_dict
 
+from configs import tameso as tameso_config
 from models import byol, masked_trajectory_encoder
 
-TAMESO_DATA = "data/retrieval_tameso"
-MIMICTOUCH_DATA = "data/retrieval_mimictouch"
 
-
-def get_config() -> config_dict.ConfigDict:
-  tiny_encoder = masked_trajectory_encoder.default_config()
-  tiny_encoder.update(content_dim=56, spatial_dim=8, layers=2, heads=4, ffn_dim=128)
-  tiny_byol = byol.default_config()
-  tiny_byol.update(stage_widths=(8, 16), blocks_per_stage=1, feature_dim=64,
-                   projector_hidden=64, projection_dim=32)
+def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
+  if preset not in ("cpu", "gpu"):
+    raise ValueError(f"preset must be 'cpu' or 'gpu', got {preset!r}")
+  gpu = preset == "gpu"
+  encoder = masked_trajectory_encoder.default_config()
+  byol_model = byol.default_config()
+  if not gpu:
+    encoder.update(content_dim=56, spatial_dim=8, layers=2, heads=4, ffn_dim=128)
+    byol_model.update(stage_widths=(8, 16), blocks_per_stage=1, feature_dim=64,
+                      projector_hidden=64, projection_dim=32)
+  mimictouch_sequences = 30 if gpu else 15
   return config_dict.create(
       workdir="runs/eval_retrieval",   # results.json, report.md, plots; one subdir per
                                        # trained variant
@@ -35,34 +38,37 @@ def get_config() -> config_dict.ConfigDict:
       seed=0,
       progress=True,                   # tqdm bars while training
       tameso=config_dict.create(
-          # papillarray (3x3) pads: python -m mjx_tactile.demos --episodes 20 --batch 20
-          #   --out data/retrieval_tameso --set episode_length=80
-          data_dir=TAMESO_DATA,
+          # train.tameso's memory (papillarray 3x3 pads), generated when absent: one
+          # dataset per peg in <dir>/peg_<mm>mm
+          demos=tameso_config.get_config(preset).demos,
+          soft_wrist=True,             # recorded on the robot with TaMeSo-bot's soft wrist
           pad="left",
           train_fraction=0.8,          # database share of the episodes; the rest are queries
           window=15,                   # H of "full" (seed 001, Table 4)
           # (w_ft, w_arm, w_grip) of "full": each Table 6 ablation zeroes some of these
           weights=(0.2, 0.4, 0.4),
-          model=tiny_encoder,          # paper: masked_trajectory_encoder.default_config()
-          epochs=6,                    # paper: 30
-          batch_size=32,               # paper: 128
-          learning_rate=1e-3,          # paper: 1e-4 (a tiny model on few steps needs more)
+          model=encoder,
+          epochs=30 if gpu else 6,
+          batch_size=128 if gpu else 32,
+          learning_rate=1e-4 if gpu else 1e-3,   # a tiny model on few steps needs more
           log_every=10,
           validate_every=100,
           checkpoint_every=200,
           keep_checkpoints=1,
       ),
       mimictouch=config_dict.create(
-          # gelsight pads (tactile images) and the contact microphone:
-          #   python -m mjx_tactile.demos --episodes 15 --batch 15 --seed 1
-          #   --out data/retrieval_mimictouch
-          #   --set episode_length=80 scene.tactile_layout=gelsight audio=true
-          data_dir=MIMICTOUCH_DATA,
+          # gelsight pads (tactile images) and the contact microphone, 8 s sequences,
+          # generated when absent (recorded with seed `seed + 1`)
+          demos=config_dict.create(
+              dir=f"data/retrieval_mimictouch_teleoperation_{mimictouch_sequences}",
+              generate=True, episodes=mimictouch_sequences, batch=mimictouch_sequences,
+              embodiment="robot", demonstrator="teleoperation", peg_sizes=(),
+              set=("scene.tactile_layout=gelsight", "episode_length=80")),
           pad="left",
-          test_sequences=5,            # unseen sequences (paper: 10, with 20 in the database)
+          test_sequences=10 if gpu else 5,   # unseen sequences; the rest is the database
           k=5,                         # VINN neighbours (seed 000, appendix D)
           byol=config_dict.create(
-              model=tiny_byol,         # paper scale: byol.default_config()
+              model=byol_model,
               epochs=3,
               batch_size=32,
               learning_rate=3e-4,

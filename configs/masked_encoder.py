@@ -7,7 +7,8 @@ from models import masked_trajectory_encoder
 
 def get_config() -> config_dict.ConfigDict:
   return config_dict.create(
-      data_dir="data/peg",             # episodes written by `python -m mjx_tactile.demos`
+      data_dir="data/peg",             # episodes written by `python -m mjx_tactile.demos`, or
+                                       # a directory of such datasets (one per peg)
       workdir="runs/masked_encoder",
       pad="left",                      # the PapillArray pad whose 3x3 taxels are tokens
       # "masked" (TaMeSo-bot) or "autoencoder": nothing hidden, everything reconstructed

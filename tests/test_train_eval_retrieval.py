@@ -279,7 +279,9 @@ def datasets(tmp_path_factory):
 def _config(datasets, workdir, variants):
   cfg = config_file.get_config()
   cfg.workdir, cfg.variants, cfg.progress = str(workdir), variants, False
-  cfg.tameso.data_dir, cfg.mimictouch.data_dir = datasets
+  cfg.tameso.demos.dir, cfg.mimictouch.demos.dir = datasets
+  cfg.tameso.demos.update(peg_sizes=(), generate=False)
+  cfg.mimictouch.demos.generate = False
   cfg.tameso.update(window=4, epochs=2, batch_size=8)
   cfg.tameso.model.update(content_dim=24, spatial_dim=8, layers=1, heads=2, ffn_dim=32)
   cfg.mimictouch.update(test_sequences=2)
@@ -326,7 +328,8 @@ def test_end_to_end_writes_report_results_and_plots(datasets, tmp_path):
 def test_bad_input_errors_name_the_field(datasets, tmp_path):
   tameso, mimic = datasets
   with pytest.raises(FileNotFoundError,
-                     match="config.tameso.data_dir: no dataset at .*python -m mjx_tactile.demos"):
+                     match="config.tameso: no demonstrations at .*none; create them with: "
+                           "python -m mjx_tactile.demos .*--demonstrator teleoperation"):
     job.evaluate(_config((str(tmp_path / "none"), mimic), tmp_path / "a", "naive"))
   with pytest.raises(ValueError, match="variant window_20: window H = 20 is longer than "
                                        "the shortest episode"):
@@ -341,3 +344,38 @@ def test_bad_input_errors_name_the_field(datasets, tmp_path):
   cfg.mimictouch.test_sequences = 5
   with pytest.raises(ValueError, match=r"config.mimictouch.test_sequences must be in \[1, 4\]"):
     job.evaluate(cfg)
+
+
+def test_tameso_reads_one_dataset_per_peg_and_refuses_unnamed_ones(tmp_path):
+  """`tameso.demos.peg_sizes`: the datasets of <dir>/peg_<mm>mm are one memory, split 80/20
+  over all their episodes; a dataset there that the config does not name is refused."""
+  rng = np.random.default_rng(1)
+  for name in ("peg_15mm", "peg_20mm"):
+    os.makedirs(tmp_path / "memory" / name)
+    for e in range(5):
+      _write(tmp_path / "memory" / name, e, 12, rng, 9)
+    manifest.write_manifest(str(tmp_path / "memory" / name))
+  cfg = _config((str(tmp_path / "memory"), str(tmp_path / "unused")), tmp_path / "run", "naive")
+  cfg.tameso.demos.peg_sizes = (0.015, 0.020)
+  saved = job.evaluate(cfg)["tameso"]
+  assert (saved["database_episodes"], saved["query_episodes"]) == (8, 2)
+  assert saved["variants"]["naive"]["query_steps"] == 2 * 12
+  os.makedirs(tmp_path / "memory" / "peg_25mm")
+  _write(tmp_path / "memory" / "peg_25mm", 0, 12, rng, 9)
+  with pytest.raises(ValueError, match=r"config.tameso.demos.dir: .*memory also holds "
+                                       r"\[.*peg_25mm'\], which demos.peg_sizes"):
+    job.evaluate(cfg)
+
+
+def test_presets_read_train_tameso_memory():
+  """The offline tables read the closed-loop job's memory, at each preset."""
+  from configs import tameso as tameso_config
+  for preset in ("cpu", "gpu"):
+    cfg = config_file.get_config(preset)
+    assert cfg.tameso.demos.to_dict() == tameso_config.get_config(preset).demos.to_dict()
+    assert cfg.tameso.demos.demonstrator == cfg.mimictouch.demos.demonstrator == "teleoperation"
+  gpu = config_file.get_config("gpu")
+  assert gpu.tameso.demos.peg_sizes == (0.015, 0.020) and gpu.tameso.demos.episodes == 150
+  assert gpu.mimictouch.demos.episodes - gpu.mimictouch.test_sequences == 20   # seed 000
+  with pytest.raises(ValueError, match="preset must be 'cpu' or 'gpu'"):
+    config_file.get_config("tpu")

@@ -1,7 +1,11 @@
 """Offline retrieval evaluation: seed 001 (TaMeSo-bot) Tables 5-7 and seed 000 (MimicTouch)
 Tables 1-2, in simulation, beside the seeds' numbers.
 
-  python -m train.eval_retrieval --config=configs/eval_retrieval.py [--config.variants=naive,full]
+  python -m train.eval_retrieval --config=configs/eval_retrieval.py[:gpu] \
+      [--config.variants=naive,full]
+
+The demonstrations are the simulated teleoperator's, generated when absent (configs/
+eval_retrieval.py); TaMeSo-bot's are train.tameso's memory, one dataset per peg.
 
 TaMeSo-bot: the episodes are split 80/20 as `train.masked_encoder` splits them; the 80%
 are the database, every step of the 20% a query; k = 1 retrieval; the error of the

@@ -93,14 +93,25 @@ def make_eval_step(model: mte.MaskedTrajectoryEncoder, seed: int, max_mask: floa
   return eval_step
 
 
-def load_split_windows(config: config_dict.ConfigDict) -> tuple[dict, dict, int]:
-  """(train windows, validation windows, train episodes) of `config.data_dir`, split by
-  episode as `split_episodes` does."""
-  if not os.path.isdir(config.data_dir):
+def dataset_files(data_dir: str) -> list[str]:
+  """The checked episode files of `data_dir`: its own, or those of each dataset in its
+  subdirectories (one per scene setting, such as `<dir>/peg_<mm>mm`), in that order."""
+  if not os.path.isdir(data_dir):
     raise FileNotFoundError(
-        f"no dataset at {config.data_dir}; create one with: python -m mjx_tactile.demos "
-        f"--env PegInsertion --episodes 300 --out {config.data_dir}")
-  files = manifest.check_dataset(config.data_dir)   # before any compute: refuses a partial one
+        f"no dataset at {data_dir}; create one with: python -m mjx_tactile.demos "
+        f"--env PegInsertion --episodes 300 --out {data_dir}")
+  recordings = manifest.dataset_directories(data_dir, "python -m mjx_tactile.demos")
+  if not recordings:
+    raise FileNotFoundError(f"{data_dir}: no episode files (*.hdf5), in it or in a "
+                            "subdirectory")
+  # before any compute: refuses a partial one
+  return [f for directory in recordings for f in manifest.check_dataset(directory)]
+
+
+def load_split_windows(config: config_dict.ConfigDict) -> tuple[dict, dict, int]:
+  """(train windows, validation windows, train episodes) of `config.data_dir`
+  (`dataset_files`), split by episode as `split_episodes` does."""
+  files = dataset_files(config.data_dir)
   if len(files) < 2:
     raise ValueError(f"{config.data_dir}: need at least 2 episodes (train and validation), "
                      f"got {len(files)}")

@@ -29,11 +29,16 @@ def recording_overrides(cfg: config_dict.ConfigDict, audio: bool = False) -> lis
   """The env overrides of each dataset of the memory, one per `demos.peg_sizes` entry (one
   dataset of the scene's default peg where it is empty). The robot embodiment records on
   the robot as the job configures it, so with its soft wrist where `env.soft_wrist` is on
-  (seed 001 teleoperated the robot it deploys); a demonstrator's hand has no soft wrist."""
+  (seed 001 teleoperated the robot it deploys); a demonstrator's hand has no soft wrist.
+  `demos.set` (optional, "key=value" strings as `mjx_tactile.demos --set` takes) adds env
+  overrides to every dataset."""
   d = cfg.demos
   base = {"audio": True} if audio else {}
   if d.embodiment == "robot" and cfg.env.get("soft_wrist", False):
     base["scene.soft_wrist"] = True
+  if d.get("set", ()):
+    from mjx_tactile import demos as demos_cli
+    base.update(demos_cli.parse_set(tuple(d.set), "demos.set"))
   sizes = tuple(d.get("peg_sizes", ()))
   return [{**base, "scene.peg_size": float(size)} for size in sizes] if sizes else [base]
 
@@ -86,7 +91,8 @@ def ensure_demos(cfg: config_dict.ConfigDict, audio: bool, progress: bool = True
   generated when absent; returns the commands that make them ("; "-joined). An interrupted
   or changed dataset, or one made with another `demos.episodes`, `demos.embodiment`,
   `demos.demonstrator` (default scripted), peg or soft wrist, is refused before any
-  compute."""
+  compute. A complete dataset with no generation plan (not made by `mjx_tactile.demos`) is
+  read as it is."""
   d = cfg.demos
   demonstrator = d.get("demonstrator", "scripted")
   _check_peg_sizes(tuple(d.get("peg_sizes", ())))
@@ -100,7 +106,9 @@ def ensure_demos(cfg: config_dict.ConfigDict, audio: bool, progress: bool = True
       demos_cli.generate("PegInsertion", d.episodes, d.embodiment, out, d.batch, seed,
                          overrides, {}, progress=progress, demonstrator=demonstrator)
     manifest.check_dataset(out)
-    plan = manifest.read_plan(out) or {}
+    plan = manifest.read_plan(out)
+    if plan is None:   # not made by mjx_tactile.demos (no plan to compare): read as it is
+      continue
     # datasets planned before there was a choice of demonstrator are scripted ones
     recorded = {**{"demonstrator": "scripted"}, **plan}
     wanted = (("episodes", d.episodes), ("embodiment", d.embodiment),

@@ -27,6 +27,7 @@ from models import byol, retrieval, retrieval_eval, trajectory_windows
 from models import masked_trajectory_encoder as mte
 from train import byol as byol_job
 from train import masked_encoder as masked_job
+from train import peg_memory
 from train.stage_timer import stage
 
 
@@ -54,12 +55,6 @@ MIMICTOUCH_VARIANTS = {"pose_only": (0, 0, 1), "tactile": (1, 0, 1), "audio": (0
 # (closed loop, noise), seed 000 Table 1
 MODES = {"desired": (False, False), "current": (True, False), "current_noise": (True, True)}
 
-TAMESO_COMMAND = ("python -m mjx_tactile.demos --episodes 20 --batch 20 --out {dir} "
-                  "--set episode_length=80")
-MIMICTOUCH_COMMAND = ("python -m mjx_tactile.demos --episodes 15 --batch 15 --seed 1 --out {dir} "
-                      "--set episode_length=80 scene.tactile_layout=gelsight audio=true")
-
-
 # -- configuration and data checks ------------------------------------------------------
 
 def parse_variants(spec: str) -> tuple[list[str], list[str]]:
@@ -78,22 +73,47 @@ def tameso_window(config, name: str) -> int:
   return TAMESO_VARIANTS[name].window or config.tameso.window
 
 
-def _dataset_files(directory: str, field: str,
-                   command: str) -> tuple[list[str], list[dict], list[dict]]:
-  if not os.path.isdir(directory):
-    raise FileNotFoundError(f"{field}: no dataset at {directory}; create it with: "
-                            + command.format(dir=directory))
-  files = manifest.check_dataset(directory)   # before any compute: refuses a partial one
+def _demonstrations(config, section: str, audio: bool = False):
+  """(episode files, arrays, attributes) of `config.<section>.demos`, generated when absent
+  and checked as `train.peg_memory.ensure_demos` checks a memory (episodes, embodiment,
+  demonstrator, peg, wrist); MimicTouch's are recorded with seed `seed + 1`. Errors name
+  the section."""
+  s = config[section]
+  view = config_dict.create(seed=config.seed + (1 if section == "mimictouch" else 0), demos=s.demos,
+                            env=config_dict.create(soft_wrist=s.get("soft_wrist", False)))
+  try:
+    peg_memory.ensure_demos(view, audio, progress=config.progress, job="eval_retrieval")
+  except (FileNotFoundError, ValueError) as e:
+    raise type(e)(f"config.{section}: {e}") from None
+  directories = peg_memory.dataset_dirs(view)
+  if section == "tameso":
+    # the encoders read `demos.dir` whole (masked_encoder.dataset_files): it must hold
+    # exactly the datasets the config names
+    found = manifest.dataset_directories(s.demos.dir, "python -m mjx_tactile.demos")
+    extra = sorted(set(map(os.path.abspath, found)) - set(map(os.path.abspath, directories)))
+    if extra:
+      raise ValueError(f"config.tameso.demos.dir: {s.demos.dir} also holds {extra}, which "
+                       f"demos.peg_sizes {tuple(s.demos.peg_sizes)} does not name; move them "
+                       "or set demos.dir to a directory of these pegs only")
+    files = masked_job.dataset_files(s.demos.dir)
+  else:
+    files = manifest.check_dataset(directories[0])
   if len(files) < 2:
-    raise ValueError(f"{field}: {directory} holds {len(files)} episode(s); a database and "
-                     "queries need at least 2")
+    raise ValueError(f"config.{section}.demos: {s.demos.dir} holds {len(files)} episode(s); a "
+                     "database and queries need at least 2")
   read = [episode_files.read_episode(f) for f in files]
   return files, [a for a, _ in read], [at for _, at in read]
 
 
-def _action_scale(attrs: dict) -> tuple[float, float]:
-  scale = attrs["config"]["env"]["action_scale"]
-  return float(scale["position"]), float(scale["rotation"])
+def _action_scale(files: list[str], attrs: list[dict]) -> tuple[float, float]:
+  """(position m, rotation rad) per unit action, the same in every episode."""
+  scales = [(float(a["config"]["env"]["action_scale"]["position"]),
+             float(a["config"]["env"]["action_scale"]["rotation"])) for a in attrs]
+  for path, scale in zip(files, scales):
+    if scale != scales[0]:
+      raise ValueError(f"{path}: action_scale {scale} differs from {files[0]}'s {scales[0]}; "
+                       "the datasets of one evaluation need one action scale")
+  return scales[0]
 
 
 def _check_tameso_data(config, names, files, arrays):
@@ -130,7 +150,7 @@ def _check_mimictouch_data(config, names, files, arrays):
   t = config.mimictouch.test_sequences
   if not 1 <= t < len(files):
     raise ValueError(f"config.mimictouch.test_sequences must be in [1, {len(files) - 1}] "
-                     f"({len(files)} episodes in {config.mimictouch.data_dir}), got {t}")
+                     f"({len(files)} episodes in {config.mimictouch.demos.dir}), got {t}")
   return need
 
 
@@ -141,7 +161,7 @@ def encoder_config(config, name: str) -> config_dict.ConfigDict:
   t = config.tameso
   variant = TAMESO_VARIANTS[name]
   cfg = masked_config_file.get_config()
-  cfg.data_dir, cfg.pad, cfg.seed = t.data_dir, t.pad, config.seed
+  cfg.data_dir, cfg.pad, cfg.seed = t.demos.dir, t.pad, config.seed
   cfg.workdir = os.path.join(config.workdir, "encoders", name)
   cfg.train_fraction, cfg.learning_rate, cfg.batch_size, cfg.epochs = (
       t.train_fraction, t.learning_rate, t.batch_size, t.epochs)
@@ -165,13 +185,13 @@ def _encode(fn, params, windows, index, stats, chunk=512) -> np.ndarray:
 def evaluate_tameso(config, names: list[str], timings: dict) -> dict:
   """Seed 001 Tables 5-7: per variant, errors of k = 1 retrieval for every query step."""
   t = config.tameso
-  files, arrays, attrs = _dataset_files(t.data_dir, "config.tameso.data_dir", TAMESO_COMMAND)
+  files, arrays, attrs = _demonstrations(config, "tameso")
   _check_tameso_data(config, names, files, arrays)
   database_files, query_files = masked_job.split_episodes(files, t.train_fraction, config.seed)
   by_file = dict(zip(files, arrays))
   database = [by_file[f] for f in database_files]
   queries = [by_file[f] for f in query_files]
-  position_scale, rotation_scale = _action_scale(attrs[0])
+  position_scale, rotation_scale = _action_scale(files, attrs)
   out = {"database_episodes": len(database), "query_episodes": len(queries),
          "action_scale": {"position_m": position_scale, "rotation_rad": rotation_scale},
          "rotation_commanded": bool(any(np.any(a["action"][:, 3:] != 0) for a in arrays)),
@@ -286,8 +306,7 @@ def _input_scale(raw_database: np.ndarray, features: np.ndarray) -> float:
 def evaluate_mimictouch(config, names: list[str], timings: dict) -> dict:
   """Seed 000 Tables 1-2: VINN rollouts along unseen sequences, normalised action MSE."""
   m = config.mimictouch
-  files, arrays, attrs = _dataset_files(m.data_dir, "config.mimictouch.data_dir",
-                                        MIMICTOUCH_COMMAND)
+  files, arrays, attrs = _demonstrations(config, "mimictouch", audio=True)
   need = _check_mimictouch_data(config, names, files, arrays)
   order = np.random.default_rng(config.seed).permutation(len(files))
   test_ids = sorted(order[:m.test_sequences])
@@ -375,7 +394,7 @@ def evaluate_mimictouch(config, names: list[str], timings: dict) -> dict:
       noisy_tactile=jnp.asarray(features["noisy"]["tactile"]),
       noisy_audio=jnp.asarray(features["noisy"]["audio"]), pose=jnp.asarray(pose_test),
       action=jnp.asarray(action_test), valid=jnp.asarray(valid))
-  position_scale, rotation_scale = _action_scale(attrs[0])
+  position_scale, rotation_scale = _action_scale(files, attrs)
   action_scale = jnp.asarray([position_scale] * 3 + [rotation_scale] * 3, jnp.float32)
   with stage("eval_retrieval", "mimictouch/rollouts", timings,
              what=f"VINN (k = {m.k}) rollouts of {len(test_ids)} sequences x "
