@@ -125,6 +125,15 @@ def test_audio_observation_when_enabled():
   state = jax.jit(env.reset)(jax.random.PRNGKey(0))
   chex.assert_shape(state.obs["audio"], (44, 64))
   chex.assert_tree_all_finite(state.obs["audio"])
+  silence = float(np.log(1e-6))
+  assert float(state.obs["audio"].max()) == pytest.approx(silence)   # no contact yet
+  # straight down onto the top face of the offset hole: the impact is heard
+  step = jax.jit(env.step)
+  loudest = []
+  for _ in range(12):
+    state = step(state, jnp.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0]))
+    loudest.append(float(state.obs["audio"].max()))
+  assert max(loudest) > silence + 5, loudest
 
 
 def test_reset_holds_what_draw_episode_draws(env, jit_reset):
@@ -201,6 +210,27 @@ def test_scene_tactile_matches_c_mujoco_with_the_peg_on_the_rim(env):
   n = sum(3 * k for k in sensors.num_taxels)
   ref = d.sensordata[adr:adr + n]
   from mujoco import mjx
-  out = jax.jit(lambda dx: sensors.sensordata(mjx.forward(env.mjx_model, dx)))(mjx.put_data(m, d))
+
+  @jax.jit
+  def forward(dx):
+    dx = mjx.forward(env.mjx_model, dx)
+    return dx, sensors.sensordata(dx), env._hole_force(dx)
+
+  _, out, hole_force = forward(mjx.put_data(m, d))
   assert ref[:9].max() > 3e-4   # the peg pressed into the rim tilts in the grasp
   np.testing.assert_allclose(np.asarray(out), ref, atol=1e-5, rtol=1e-4)
+
+  # the contact microphone's signal: the normal force of the peg-hole contacts, as C
+  # MuJoCo solves and decodes it (mj_contactForce) in the same state
+  hole, peg = m.body("hole").id, m.body("peg").id
+
+  def c_normal_force(data):
+    f, total = np.zeros(6), 0.0
+    for i, c in enumerate(data.contact[:data.ncon]):
+      if {m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]} == {hole, peg}:
+        mujoco.mj_contactForce(m, data, i, f)
+        total += f[0]
+    return total
+
+  assert c_normal_force(d) > 0.5
+  np.testing.assert_allclose(float(hole_force), c_normal_force(d), rtol=0.02)

@@ -153,23 +153,30 @@ class PegInsertion(mjx_env.MjxEnv):
     self._grasp_ctrl = np.array([grasp["grasp_x"], grasp["grasp_z"], grasp["grasp_ry"]])
     self._grasp_qpos = np.array([m.jnt_qposadr[m.actuator_trnid[a, 0]] for a in self._grasp_ctrl])
     self._hand_qpos = np.array([m.jnt_qposadr[m.actuator_trnid[a, 0]] for a in self._hand_ctrl])
-    self._hole_slots, self._hole_efc = self._hole_contact_slots()
+    self._hole_bodies, self._geom_body, self._normal_rows, self._normal_mask = (
+        self._hole_contact_rows())
     self._hole_inner_radius = (min(cfg.scene.peg_size, scene.hole_peg_size(cfg.scene)) / 2
                                + cfg.scene.clearance / 2)
     self._audio_len = int(round(0.5 / cfg.scene.timestep))
 
-  def _hole_contact_slots(self):
-    """Contact slots between peg and hole geoms, and their pyramid efc rows [K, 4]."""
+  def _hole_contact_rows(self):
+    """The peg and hole body ids, every body's id per geom [G], and per contact slot its
+    constraint rows [C, R] with a mask [C, R] of the rows whose forces sum to the normal
+    force (all 2 (condim - 1) rows of a pyramidal cone, 1 for condim 1; row 0 of an
+    elliptic one). Slots and rows are fixed by the model; which geoms a slot holds is only
+    known after collision (`mjx.make_data` leaves `contact.geom` at -1), so it is read
+    in `_hole_force`."""
     m = self._mj_model
-    data = mjx.make_data(self._mjx_model)
-    contact = mjx_internals.contacts(data)
-    hole_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "hole")
-    peg_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "peg")
-    bodies = m.geom_bodyid[np.asarray(contact.geom)]
-    slots = np.where(((bodies[:, 0] == hole_body) & (bodies[:, 1] == peg_body)) |
-                     ((bodies[:, 1] == hole_body) & (bodies[:, 0] == peg_body)))[0]
-    efc = np.asarray(contact.efc_address)[slots, None] + np.arange(4)[None]
-    return slots, efc
+    contact = mjx_internals.contacts(mjx.make_data(self._mjx_model))
+    dim = np.asarray(contact.dim)
+    elliptic = m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+    normal_rows = np.where(elliptic | (dim == 1), 1, 2 * (dim - 1))
+    width = int(normal_rows.max()) if len(dim) else 1
+    rows = np.asarray(contact.efc_address)[:, None] + np.arange(width)[None]
+    mask = np.arange(width)[None] < normal_rows[:, None]
+    bodies = (mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "hole"),
+              mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "peg"))
+    return bodies, m.geom_bodyid.astype(np.int32), np.where(mask, rows, 0), mask
 
   # -- Brax Env interface ------------------------------------------------------------
 
@@ -300,10 +307,16 @@ class PegInsertion(mjx_env.MjxEnv):
   # -- pieces that compose in step ---------------------------------------------------
 
   def _hole_force(self, data: mjx.Data) -> jax.Array:
-    """Total normal contact force between peg and hole (pyramid rows summed), N."""
-    if len(self._hole_slots) == 0:
+    """Total normal contact force between peg and hole, N."""
+    if self._normal_rows.size == 0:
       return jnp.zeros(())
-    return jnp.sum(mjx_internals.efc_force(data)[self._hole_efc])
+    contact = mjx_internals.contacts(data)
+    bodies = jnp.asarray(self._geom_body)[contact.geom]   # [C, 2]; geom -1 is no contact
+    hole, peg = self._hole_bodies
+    between = (((bodies[:, 0] == hole) & (bodies[:, 1] == peg))
+               | ((bodies[:, 0] == peg) & (bodies[:, 1] == hole))) & (contact.geom[:, 0] >= 0)
+    normal = jnp.sum(mjx_internals.efc_force(data)[self._normal_rows] * self._normal_mask, -1)
+    return jnp.sum(jnp.where(between, normal, 0.0))
 
   def tip_in_hole_frame(self, state: State) -> jax.Array:
     """[3] peg tip in the hole frame of `state`; z < 0 is below the hole surface, m."""
