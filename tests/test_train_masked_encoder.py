@@ -98,6 +98,27 @@ def test_missing_dataset_says_how_to_make_one(tmp_path):
     job.train_and_evaluate(cfg, progress=False)
 
 
+def test_a_directory_of_datasets_is_read_as_one(tmp_path):
+  """One dataset per peg under one directory (train.tameso's memory): every episode of
+  every subdirectory, in order, each dataset checked; a directory of neither is refused."""
+  for name, episodes in (("peg_15mm", 3), ("peg_20mm", 4)):
+    os.makedirs(tmp_path / "memory" / name)
+    _dataset(tmp_path / "memory" / name, episodes=episodes)
+  files = job.dataset_files(str(tmp_path / "memory"))
+  assert [os.path.relpath(f, tmp_path / "memory") for f in files] == (
+      [f"peg_15mm/episode_{e:05d}.hdf5" for e in range(3)]
+      + [f"peg_20mm/episode_{e:05d}.hdf5" for e in range(4)])
+  train, val, n_train = job.load_split_windows(_config(tmp_path / "memory", tmp_path / "r", 1))
+  # every complete window of H = 4 in each 12-step episode
+  assert n_train == 6 and len(train["episode"]) + len(val["episode"]) == 7 * (12 - 4 + 1)
+  os.remove(tmp_path / "memory" / "peg_20mm" / manifest.MANIFEST)
+  with pytest.raises(manifest.DatasetError, match="peg_20mm: not a complete dataset"):
+    job.dataset_files(str(tmp_path / "memory"))
+  os.makedirs(tmp_path / "empty")
+  with pytest.raises(FileNotFoundError, match="empty: no episode files"):
+    job.dataset_files(str(tmp_path / "empty"))
+
+
 def test_nan_loss_stops_the_run_and_keeps_the_last_checkpoint(tmp_path):
   from ml_collections import config_dict
 
