@@ -299,6 +299,7 @@ def test_end_to_end_writes_report_results_and_plots(datasets, tmp_path):
   for name in ("cdf_position.png", "cdf_rotation.png"):
     assert os.path.getsize(tmp_path / name) > 5_000
   saved = json.load(open(tmp_path / "results.json"))
+  assert "no generation plan" in saved["tameso"]["demonstrations"]   # hand-written episodes
   v = saved["tameso"]["variants"]
   assert set(v) == {"naive", "no_masking", "full", "window_5"}
   assert v["full"]["query_steps"] == 12 and v["window_5"]["window"] == 5
@@ -355,11 +356,26 @@ def test_tameso_reads_one_dataset_per_peg_and_refuses_unnamed_ones(tmp_path):
     for e in range(5):
       _write(tmp_path / "memory" / name, e, 12, rng, 9)
     manifest.write_manifest(str(tmp_path / "memory" / name))
+    # the plan mjx_tactile.demos writes, as train.tameso's memory records it
+    manifest.write_plan(str(tmp_path / "memory" / name), {
+        "episodes": 5, "embodiment": "robot", "demonstrator": "teleoperation",
+        "overrides": {"scene.soft_wrist": True, "scene.peg_size": int(name[4:6]) / 1e3}})
   cfg = _config((str(tmp_path / "memory"), str(tmp_path / "unused")), tmp_path / "run", "naive")
-  cfg.tameso.demos.peg_sizes = (0.015, 0.020)
+  cfg.tameso.demos.update(peg_sizes=(0.015, 0.020), episodes=5, demonstrator="teleoperation")
   saved = job.evaluate(cfg)["tameso"]
   assert (saved["database_episodes"], saved["query_episodes"]) == (8, 2)
   assert saved["variants"]["naive"]["query_steps"] == 2 * 12
+  assert saved["demonstrations"].startswith("teleoperation demonstrations on the robot (")
+  assert "pegs 15 and 20 mm (5 demonstrations each)" in saved["demonstrations"]
+  assert saved["demonstrations"].endswith("soft wrist on")
+  assert f"Data: {saved['demonstrations']}." in open(tmp_path / "run" / "report.md").read()
+  # a plan of another demonstrator is refused, naming the section and the key
+  cfg.tameso.demos.demonstrator = "scripted"
+  with pytest.raises(ValueError, match=r"config.tameso: .*peg_15mm was made with other "
+                                       r"settings \(demos.demonstrator: dataset "
+                                       r"'teleoperation', config 'scripted'"):
+    job.evaluate(cfg)
+  cfg.tameso.demos.demonstrator = "teleoperation"
   os.makedirs(tmp_path / "memory" / "peg_25mm")
   _write(tmp_path / "memory" / "peg_25mm", 0, 12, rng, 9)
   with pytest.raises(ValueError, match=r"config.tameso.demos.dir: .*memory also holds "

@@ -74,10 +74,10 @@ def tameso_window(config, name: str) -> int:
 
 
 def _demonstrations(config, section: str, audio: bool = False):
-  """(episode files, arrays, attributes) of `config.<section>.demos`, generated when absent
-  and checked as `train.peg_memory.ensure_demos` checks a memory (episodes, embodiment,
-  demonstrator, peg, wrist); MimicTouch's are recorded with seed `seed + 1`. Errors name
-  the section."""
+  """(episode files, arrays, attributes, a description) of `config.<section>.demos`,
+  generated when absent and checked as `train.peg_memory.ensure_demos` checks a memory
+  (episodes, embodiment, demonstrator, peg, wrist); MimicTouch's are recorded with seed
+  `seed + 1`. Errors name the section."""
   s = config[section]
   view = config_dict.create(seed=config.seed + (1 if section == "mimictouch" else 0), demos=s.demos,
                             env=config_dict.create(soft_wrist=s.get("soft_wrist", False)))
@@ -102,7 +102,13 @@ def _demonstrations(config, section: str, audio: bool = False):
     raise ValueError(f"config.{section}.demos: {s.demos.dir} holds {len(files)} episode(s); a "
                      "database and queries need at least 2")
   read = [episode_files.read_episode(f) for f in files]
-  return files, [a for a, _ in read], [at for _, at in read]
+  d, where = s.demos, ", ".join(directories)
+  if all(manifest.read_plan(directory) for directory in directories):
+    described = (f"{d.demonstrator} demonstrations on the {d.embodiment} ({where}): "
+                 + peg_memory.memory_distribution(view))
+  else:
+    described = f"the episodes in {where} (no generation plan: not made by mjx_tactile.demos)"
+  return files, [a for a, _ in read], [at for _, at in read], described
 
 
 def _action_scale(files: list[str], attrs: list[dict]) -> tuple[float, float]:
@@ -185,14 +191,15 @@ def _encode(fn, params, windows, index, stats, chunk=512) -> np.ndarray:
 def evaluate_tameso(config, names: list[str], timings: dict) -> dict:
   """Seed 001 Tables 5-7: per variant, errors of k = 1 retrieval for every query step."""
   t = config.tameso
-  files, arrays, attrs = _demonstrations(config, "tameso")
+  files, arrays, attrs, described = _demonstrations(config, "tameso")
   _check_tameso_data(config, names, files, arrays)
   database_files, query_files = masked_job.split_episodes(files, t.train_fraction, config.seed)
   by_file = dict(zip(files, arrays))
   database = [by_file[f] for f in database_files]
   queries = [by_file[f] for f in query_files]
   position_scale, rotation_scale = _action_scale(files, attrs)
-  out = {"database_episodes": len(database), "query_episodes": len(queries),
+  out = {"demonstrations": described,
+         "database_episodes": len(database), "query_episodes": len(queries),
          "action_scale": {"position_m": position_scale, "rotation_rad": rotation_scale},
          "rotation_commanded": bool(any(np.any(a["action"][:, 3:] != 0) for a in arrays)),
          "variants": {}, "errors": {}}
@@ -306,13 +313,14 @@ def _input_scale(raw_database: np.ndarray, features: np.ndarray) -> float:
 def evaluate_mimictouch(config, names: list[str], timings: dict) -> dict:
   """Seed 000 Tables 1-2: VINN rollouts along unseen sequences, normalised action MSE."""
   m = config.mimictouch
-  files, arrays, attrs = _demonstrations(config, "mimictouch", audio=True)
+  files, arrays, attrs, described = _demonstrations(config, "mimictouch", audio=True)
   need = _check_mimictouch_data(config, names, files, arrays)
   order = np.random.default_rng(config.seed).permutation(len(files))
   test_ids = sorted(order[:m.test_sequences])
   db_ids = sorted(order[m.test_sequences:])
   image_key, audio_key = f"observations/tactile_image/{m.pad}", "observations/audio"
-  out = {"database_episodes": len(db_ids), "test_sequences": len(test_ids),
+  out = {"demonstrations": described,
+         "database_episodes": len(db_ids), "test_sequences": len(test_ids),
          "test_files": [os.path.basename(files[i]) for i in test_ids], "training": {}, "notes": []}
   db = [arrays[i] for i in db_ids]
   test = [arrays[i] for i in test_ids]

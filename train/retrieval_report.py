@@ -104,6 +104,7 @@ def build_report(results: dict) -> str:
   if t:
     v = t["variants"]
     lines += ["## TaMeSo-bot (seed 001)", "",
+              f"Data: {t['demonstrations']}." if "demonstrations" in t else "",
               f"{t['database_episodes']} database / {t['query_episodes']} query episodes (80/20 "
               "by episode, as `train.masked_encoder` splits them); every step of the query "
               "episodes is a query (histories before step 0 repeat step 0 with zero actions); "
@@ -111,7 +112,7 @@ def build_report(results: dict) -> str:
               f"({t['action_scale']['position_m'] * 1e3:g} mm per action unit) and degrees "
               f"({np.degrees(t['action_scale']['rotation_rad']):.4g} deg per unit).", ""]
     if not t["rotation_commanded"]:
-      lines += ["The scripted expert commands no rotation (every recorded action[3:] is 0), so "
+      lines += ["The demonstrator commands no rotation (every recorded action[3:] is 0), so "
                 "every rotation error is 0 by construction and the rotation columns cannot rank "
                 "the variants.", ""]
     trained = [n for n in v if v[n]["training"]]
@@ -161,6 +162,7 @@ def build_report(results: dict) -> str:
   if m:
     e = m["evaluations"]
     lines += ["## MimicTouch (seed 000)", "",
+              f"Data: {m['demonstrations']}." if "demonstrations" in m else "",
               f"{m['database_episodes']} database episodes, {m['test_sequences']} unseen test "
               "sequences. VINN (k = 5) over per-input normalised (max pairwise distance 1) BYOL "
               "tactile, BYOL-A audio and pose inputs. \"Current states\": the pose the hand "
