@@ -1,9 +1,10 @@
 """`python -m train.tameso --config=configs/tameso.py`: TaMeSo-bot's own closed-loop tables
 (seed 001, Tables 1 and 3) in simulation: the retrieval-only policy (no RL), k = 3 and a
 uniform choice among them, on the robot with its soft wrist, trials from four initial
-directions (the hole offset at 0, 90, 180 and 270 deg), the masked encoder against the
-unmasked one ("w/o mask": the autoencoder objective) on the seen pegs and the masked one on
-every unseen condition.
+directions (the hole offset at 0, 90, 180 and 270 deg), each ending at success, a safety
+stop or the seed's 30 s time limit; the masked encoder against the unmasked one ("w/o
+mask": the autoencoder objective) on the seen pegs and the masked one on every unseen
+condition.
 
 The env, encoder and prior settings are `configs/residual.py`'s (the same preset); the
 memory is the seed's: teleoperated on the robot itself, soft wrist on, 150 demonstrations
@@ -21,6 +22,7 @@ from ml_collections import config_dict
 from configs import residual as residual_config
 
 DIRECTIONS_DEG = (0.0, 90.0, 180.0, 270.0)
+TIME_LIMIT_S = 30.0   # seed 001, Section V: an attempt times out after 30 s
 
 
 def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
@@ -52,6 +54,9 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
   cfg.prior.update(mode="random_of_k", k=3, encoder="masked_trajectory")
   del cfg.env["train_randomization"]   # no training env here: retrieval only
   cfg.env.soft_wrist = True   # TaMeSo-bot's soft wrist on the robot
+  # seed 001's trials time out after 30 s (its demonstrations last 3-6 s): 300 steps at
+  # the robot's 10 Hz. train.residual's 8 s episodes cut the retrieval's slower searches.
+  cfg.env.episode_length = int(round(TIME_LIMIT_S / cfg.env.ctrl_dt))
   # seed 001 teleoperated the robot it deploys, soft wrist on, 150 demonstrations each of
   # the 15 and 20 mm pegs: the simulated teleoperator (never repeating itself) on the robot
   # embodiment, which records with the env's soft wrist. The CPU memory is the 20 mm peg.

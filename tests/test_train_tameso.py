@@ -59,6 +59,8 @@ def test_both_presets_pass_and_the_gpu_one_is_the_seeds_table():
   assert (gpu.demos.embodiment, gpu.demos.peg_sizes, gpu.demos.episodes) == (
       "robot", (0.015, 0.020), 150)
   assert len(ev.seen) == 2 and len(ev.unseen) == 4
+  for cfg in (gpu, tameso_config.get_config()):   # seed 001's trials time out after 30 s
+    assert cfg.env.episode_length * cfg.env.ctrl_dt == pytest.approx(30.0)
 
 
 def test_the_ordering_is_computed_from_the_intervals():
@@ -89,6 +91,7 @@ def test_the_report_puts_the_seeds_numbers_beside_ours():
   assert "| masked | seen | peg 15 mm | 100% | 100% | 100% | 0% |" in text
   assert "Training distribution (the memory's demonstrations): peg 20 mm." in text
   assert "Wall time: 1 s. The " in text
+  assert "each ending at success, a safety stop or its 30 s time limit (seed 001: 30 s)" in text
   resumed = tameso.report_markdown({"config": cfg.to_dict(), "results": results, "memory": "m",
                                     "training": "peg 20 mm", "device": "cpu",
                                     "wall_seconds": 1.0, "cells_from_earlier_calls": 2})

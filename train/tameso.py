@@ -26,6 +26,7 @@ from absl import app
 from ml_collections import config_dict, config_flags
 from tqdm import tqdm
 
+from configs import tameso as tameso_config
 from core import files
 from mjx_tactile import envs, evaluation
 from mjx_tactile.envs.peg_insertion import RUNTIME_RANDOMIZATION
@@ -200,8 +201,10 @@ def report_markdown(report: dict) -> str:
            f"retrieval-only policy (mode {cfg['prior']['mode']}, k = {cfg['prior']['k']}), soft "
            f"wrist {'on' if cfg['env']['soft_wrist'] else 'off'}, {ev['episodes_per_direction']} "
            f"episodes from each of {len(ev['directions'])} directions "
-           f"({', '.join(f'{math.degrees(d):g}' for d in ev['directions'])} deg) per cell; "
-           f"memory: {report['memory']}.", "",
+           f"({', '.join(f'{math.degrees(d):g}' for d in ev['directions'])} deg) per cell, "
+           f"each ending at success, a safety stop or its "
+           f"{cfg['env']['episode_length'] * cfg['env']['ctrl_dt']:g} s time limit (seed 001: "
+           f"{tameso_config.TIME_LIMIT_S:g} s); memory: {report['memory']}.", "",
            "## Table 1: seen conditions", "",
            "| encoder | condition | success [95% CI] | safety stops | blow-ups | seed 001 (real "
            "robot) |",
