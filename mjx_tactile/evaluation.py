@@ -99,16 +99,18 @@ def precompiled(jitted, *example):
   return call
 
 
-def evaluate(evaluator, params, reset_args, keys: jax.Array, batch: int) -> dict:
+def evaluate(evaluator, params, reset_args, keys, batch: int) -> dict:
   """`evaluator` over `keys` [E] in batches of min(`batch`, E); per-episode metrics
-  concatenated as NumPy arrays [E]. One compile: a short last batch is filled with the
-  first keys again and its extra episodes dropped (a smaller shape would compile anew,
-  ~60 s for the peg evaluator on a GPU)."""
-  num = len(keys)
+  concatenated as NumPy arrays [E]. `keys` may be a pytree of [E, ...] leaves (a key and
+  per-episode reset values, as the reset function reads them). One compile: a short last
+  batch is filled with the first episodes again and its extra episodes dropped (a smaller
+  shape would compile anew, ~60 s for the peg evaluator on a GPU)."""
+  num = len(jax.tree.leaves(keys)[0])
   batch = max(1, min(batch, num))
-  keys = keys[np.arange(num + -num % batch) % num]
-  outs = [jax.device_get(evaluator(params, reset_args, keys[i:i + batch]))
-          for i in range(0, len(keys), batch)]
+  keys = jax.tree.map(lambda x: x[np.arange(num + -num % batch) % num], keys)
+  outs = [jax.device_get(evaluator(params, reset_args,
+                                   jax.tree.map(lambda x, i=i: x[i:i + batch], keys)))
+          for i in range(0, num + -num % batch, batch)]
   return {k: np.concatenate([o[k] for o in outs])[:num] for k in outs[0]}
 
 

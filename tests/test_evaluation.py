@@ -96,6 +96,19 @@ def test_evaluate_pads_the_last_batch_and_keeps_each_episode_its_own_key():
     assert set(shapes) == {min(batch, 7)} and len(merged["seen"]) == 7
 
 
+def test_evaluate_slices_a_pytree_of_per_episode_values_with_its_keys():
+  """Keys with per-episode reset values (train.tameso's directions): each episode keeps
+  its own key and value through batching and the padded last batch."""
+  def run(params, args, episodes):
+    return {"first": episodes["key"][:, 0] + params, "value": episodes["value"] * args}
+  keys = jax.random.split(jax.random.PRNGKey(3), 7)
+  episodes = {"key": keys, "value": np.arange(7, dtype=np.float32)}
+  for batch in (3, 7):
+    merged = evaluation.evaluate(run, jnp.uint32(1), jnp.float32(2.0), episodes, batch)
+    np.testing.assert_array_equal(merged["first"], np.asarray(keys[:, 0]) + 1)
+    np.testing.assert_array_equal(merged["value"], 2.0 * np.arange(7))
+
+
 def test_a_stateful_policy_carries_its_state_and_freezes_with_the_episode():
   """A policy whose action is the step count it has seen (its state), so x after k steps
   is 1 + 2 + ... + k; the success key is configurable; the state stops at the stop."""

@@ -143,3 +143,44 @@ def test_evaluators_compiled_ahead_give_the_same_rows_without_compiling(tmp_path
   assert [f._cache_size() for f in jitted] == [0]
   assert ahead == plain
   assert [r["episodes"] for r in ahead["results"]] == [6, 6]
+
+
+def test_the_evaluator_takes_per_episode_runtime_values_over_the_shared_ones():
+  """`keys` as {"key", "randomization"} (train.tameso's directions in one batch): each
+  episode resets with its own value, others keep the shared ones; plain keys use the
+  shared values alone."""
+  import types
+
+  import jax
+  import jax.numpy as jnp
+  from brax.envs.base import State
+
+  class Env:   # succeeds on its first step iff its episode's direction is past 1 rad
+    def reset_with(self, key, alpha, gain, randomization):
+      zero = jnp.zeros(())
+      return State(pipeline_state=None, obs=jnp.zeros(2), reward=zero, done=zero,
+                   metrics={"success": zero, "force": zero, "safety_stop": zero,
+                            "blowup": zero},
+                   info={"step_count": jnp.zeros((), jnp.int32),
+                         "direction": randomization["hole_offset_direction"],
+                         "tilt": randomization["hole_tilt_max"]})
+
+    def step(self, state, action):
+      hit = (state.info["direction"] > 1.0).astype(jnp.float32)
+      return state.replace(metrics={**state.metrics, "success": hit,
+                                    "force": state.info["tilt"] + 0 * action[0]},
+                           done=hit, info={**state.info,
+                                           "step_count": state.info["step_count"] + 1})
+
+  net = types.SimpleNamespace(
+      parametric_action_distribution=types.SimpleNamespace(mode=lambda logits: logits),
+      policy_network=types.SimpleNamespace(apply=lambda a, b, obs: jnp.zeros((1, 6))))
+  run = residual_evaluation.make_evaluator(Env(), net, episode_length=3, ctrl_dt=0.1)
+  shared = {"hole_offset_direction": np.float32(0.0), "hole_tilt_max": np.float32(0.5)}
+  args = (np.float32(0.0), np.float32(1.0), np.float32(0.0), shared)
+  keys = jax.random.split(jax.random.PRNGKey(0), 4)
+  direction = np.array([0.0, np.pi, 0.0, np.pi / 2], np.float32)
+  out = run((0, 0), args, {"key": keys, "randomization": {"hole_offset_direction": direction}})
+  np.testing.assert_array_equal(out["success"], [False, True, False, True])
+  np.testing.assert_allclose(out["peak_force"], 0.5)   # the shared tilt, kept
+  np.testing.assert_array_equal(run((0, 0), args, keys)["success"], [False] * 4)

@@ -122,15 +122,21 @@ def test_the_evaluation_passes_each_direction_and_resumes_at_the_next_cell(tmp_p
     calls.append((evaluator, float(randomization["hole_tilt_max"])))
     if len(calls) == stop_at[0]:
       raise KeyboardInterrupt
-    n = len(keys)
+    # one batch of every direction's episodes, each with its own key and direction
+    direction = np.asarray(keys["randomization"]["hole_offset_direction"])
+    n = len(direction)
+    assert n == len(keys["key"]) == 4 * cfg.evaluation.episodes_per_direction
+    np.testing.assert_allclose(direction, np.repeat(cfg.evaluation.directions,
+                                                    cfg.evaluation.episodes_per_direction))
+    assert len({tuple(np.asarray(k)) for k in keys["key"]}) == n
     # the masked prior succeeds from the first direction only, the unmasked from none
-    success = np.full(n, evaluator == "masked" and randomization["hole_offset_direction"] == 0)
+    success = (evaluator == "masked") & (direction == 0)
     return {"success": success, "time_to_insert": np.where(success, 1.0, np.nan),
             "peak_force": np.ones(n), "safety_stop": np.zeros(n), "blowup": np.zeros(n)}
 
   monkeypatch.setattr(tameso.evaluation, "evaluate", fake_evaluate)
   priors = {"masked": "masked", "unmasked": "unmasked"}
-  stop_at = [6]   # the second cell's second direction
+  stop_at = [2]   # the second cell
   with pytest.raises(KeyboardInterrupt):
     tameso.evaluate(cfg, priors, str(tmp_path), progress=False)
   assert len(tameso._saved_cells(cfg, str(tmp_path))[1]) == 1
@@ -139,7 +145,7 @@ def test_the_evaluation_passes_each_direction_and_resumes_at_the_next_cell(tmp_p
   results = tameso.evaluate(cfg, priors, str(tmp_path), progress=False)
   # the first cell (masked, seen) was kept; the second (masked, unseen: its 3 deg tilt
   # reaching the env as a runtime value) and the third are evaluated
-  assert [c[0] for c in calls] == ["masked"] * 4 + ["unmasked"] * 4
+  assert [c[0] for c in calls] == ["masked", "unmasked"]
   assert calls[0][1] == pytest.approx(math.radians(3.0)) and calls[-1][1] == 0.0
   assert [(r["encoder"], r["split"]) for r in results] == [
       ("masked", "seen"), ("unmasked", "seen"), ("masked", "unseen")]
@@ -154,4 +160,4 @@ def test_the_evaluation_passes_each_direction_and_resumes_at_the_next_cell(tmp_p
   assert calls == [] and compiled == []
   cfg.evaluation.episodes_per_direction = per + 1
   tameso.evaluate(cfg, priors, str(tmp_path), progress=False)
-  assert len(calls) == 12
+  assert len(calls) == 3

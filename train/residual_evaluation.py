@@ -131,11 +131,15 @@ def make_evaluator(env, net, episode_length: int, ctrl_dt: float, record: int = 
   per-episode metrics` of brax policy `net` (its deterministic mode) on the residual task
   `env`; `randomization` holds every RUNTIME_RANDOMIZATION key of the base env. With
   `record` > 0 it also returns (qpos [record, T, nq], mocap_pos, mocap_quat) of the first
-  `record` episodes for rendering."""
+  `record` episodes for rendering. `keys` may also be `{"key": keys [E], "randomization":
+  {name: [E]}}`: per-episode runtime values over the shared ones (train.tameso's four
+  directions in one batch)."""
   dist = net.parametric_action_distribution
 
   def reset(key, args):
     alpha, gain, _, randomization = args
+    if isinstance(key, dict):
+      key, randomization = key["key"], {**randomization, **key["randomization"]}
     return env.reset_with(key, alpha, gain, randomization)
 
   def policy(params_and_scale, obs):

@@ -21,6 +21,7 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from absl import app
 from ml_collections import config_dict, config_flags
@@ -117,10 +118,14 @@ def evaluate(cfg, priors: dict, workdir: str, progress: bool = True) -> list[dic
   wanted = lambda split, name: split == "seen" or name == "masked"
   todo = [(name, split, c) for split, c in conditions for name in priors if wanted(split, name)
           and _cell_key(name, split, c) not in done]
-  bar = tqdm(total=len(todo) * len(ev.directions), desc="evaluation", unit="run",
-             disable=not progress)
-  keys = [jax.random.split(jax.random.PRNGKey(cfg.seed + 10_000 + d), ev.episodes_per_direction)
-          for d in range(len(ev.directions))]
+  bar = tqdm(total=len(todo), desc="evaluation", unit="cell", disable=not progress)
+  # every direction's episodes in one batch: each episode carries its key and direction
+  per = ev.episodes_per_direction
+  episodes = {"key": jnp.concatenate([
+      jax.random.split(jax.random.PRNGKey(cfg.seed + 10_000 + d), per)
+      for d in range(len(ev.directions))]),
+      "randomization": {"hole_offset_direction": np.repeat(
+          np.asarray(ev.directions, np.float32), per)}}
   for group in evaluation.scene_groups(conditions, RUNTIME_RANDOMIZATION):
     base = envs.make("PegInsertion", **residual_evaluation.env_overrides(cfg, group[0][1]))
     runs = [(split, condition,
@@ -137,14 +142,12 @@ def evaluate(cfg, priors: dict, workdir: str, progress: bool = True) -> list[dic
                                                      cfg.env.ctrl_dt)
       params = residual_evaluation.strong_types(fresh)
       for split, condition, randomization in mine:
-        outs = []
-        for d, direction in enumerate(ev.directions):
-          # the prior alone: residual scale 0, prior gain 1, policy scale 0
-          args = (np.float32(0.0), np.float32(1.0), np.float32(0.0),
-                  {**randomization, "hole_offset_direction": np.float32(direction)})
-          outs.append(evaluation.evaluate(evaluator, params, args, keys[d], ev.batch))
-          bar.update(1)
-        merged = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+        # the prior alone: residual scale 0, prior gain 1, policy scale 0
+        args = (np.float32(0.0), np.float32(1.0), np.float32(0.0), randomization)
+        merged = evaluation.evaluate(evaluator, params, args, episodes, ev.batch)
+        bar.update(1)
+        outs = [{k: v[d * per:(d + 1) * per] for k, v in merged.items()}
+                for d in range(len(ev.directions))]
         r = {"encoder": name, "split": split,
              "condition": residual_evaluation.condition_name(condition),
              **evaluation.summarise(merged),
