@@ -107,10 +107,11 @@ def evaluate(evaluator, params, reset_args, keys, batch: int) -> dict:
   shape would compile anew, ~60 s for the peg evaluator on a GPU)."""
   num = len(jax.tree.leaves(keys)[0])
   batch = max(1, min(batch, num))
-  keys = jax.tree.map(lambda x: x[np.arange(num + -num % batch) % num], keys)
+  padded = num + -num % batch
+  keys = jax.tree.map(lambda x: x[np.arange(padded) % num], keys)
   outs = [jax.device_get(evaluator(params, reset_args,
                                    jax.tree.map(lambda x, i=i: x[i:i + batch], keys)))
-          for i in range(0, num + -num % batch, batch)]
+          for i in range(0, padded, batch)]
   return {k: np.concatenate([o[k] for o in outs])[:num] for k in outs[0]}
 
 

@@ -153,19 +153,18 @@ class PegInsertion(mjx_env.MjxEnv):
     self._grasp_ctrl = np.array([grasp["grasp_x"], grasp["grasp_z"], grasp["grasp_ry"]])
     self._grasp_qpos = np.array([m.jnt_qposadr[m.actuator_trnid[a, 0]] for a in self._grasp_ctrl])
     self._hand_qpos = np.array([m.jnt_qposadr[m.actuator_trnid[a, 0]] for a in self._hand_ctrl])
-    self._hole_bodies, self._geom_body, self._normal_rows, self._normal_mask = (
-        self._hole_contact_rows())
+    self._geom_role, self._normal_rows, self._normal_mask = self._hole_contact_rows()
     self._hole_inner_radius = (min(cfg.scene.peg_size, scene.hole_peg_size(cfg.scene)) / 2
                                + cfg.scene.clearance / 2)
     self._audio_len = int(round(0.5 / cfg.scene.timestep))
 
   def _hole_contact_rows(self):
-    """The peg and hole body ids, every body's id per geom [G], and per contact slot its
-    constraint rows [C, R] with a mask [C, R] of the rows whose forces sum to the normal
-    force (all 2 (condim - 1) rows of a pyramidal cone, 1 for condim 1; row 0 of an
-    elliptic one). Slots and rows are fixed by the model; which geoms a slot holds is only
-    known after collision (`mjx.make_data` leaves `contact.geom` at -1), so it is read
-    in `_hole_force`."""
+    """Each geom's role [G + 1] (1 hole, 2 peg, 0 other; the last entry is geom -1, an
+    empty slot), and per contact slot its constraint rows [C, R] with a mask [C, R] of the
+    rows whose forces sum to the normal force (all 2 (condim - 1) rows of a pyramidal cone,
+    1 for condim 1; row 0 of an elliptic one). Slots and rows are fixed by the model;
+    which geoms a slot holds is only known after collision (`mjx.make_data` leaves
+    `contact.geom` at -1), so `_hole_force` reads it."""
     m = self._mj_model
     contact = mjx_internals.contacts(mjx.make_data(self._mjx_model))
     dim = np.asarray(contact.dim)
@@ -174,9 +173,10 @@ class PegInsertion(mjx_env.MjxEnv):
     width = int(normal_rows.max()) if len(dim) else 1
     rows = np.asarray(contact.efc_address)[:, None] + np.arange(width)[None]
     mask = np.arange(width)[None] < normal_rows[:, None]
-    bodies = (mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "hole"),
-              mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "peg"))
-    return bodies, m.geom_bodyid.astype(np.int32), np.where(mask, rows, 0), mask
+    role = np.zeros(m.ngeom + 1, np.int32)
+    role[:-1][m.geom_bodyid == m.body("hole").id] = 1
+    role[:-1][m.geom_bodyid == m.body("peg").id] = 2
+    return role, np.where(mask, rows, 0), mask
 
   # -- Brax Env interface ------------------------------------------------------------
 
@@ -310,11 +310,8 @@ class PegInsertion(mjx_env.MjxEnv):
     """Total normal contact force between peg and hole, N."""
     if self._normal_rows.size == 0:
       return jnp.zeros(())
-    contact = mjx_internals.contacts(data)
-    bodies = jnp.asarray(self._geom_body)[contact.geom]   # [C, 2]; geom -1 is no contact
-    hole, peg = self._hole_bodies
-    between = (((bodies[:, 0] == hole) & (bodies[:, 1] == peg))
-               | ((bodies[:, 0] == peg) & (bodies[:, 1] == hole))) & (contact.geom[:, 0] >= 0)
+    roles = jnp.asarray(self._geom_role)[mjx_internals.contacts(data).geom]   # [C, 2]
+    between = roles.sum(-1) == 3   # one hole geom and one peg geom
     normal = jnp.sum(mjx_internals.efc_force(data)[self._normal_rows] * self._normal_mask, -1)
     return jnp.sum(jnp.where(between, normal, 0.0))
 
