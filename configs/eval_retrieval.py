@@ -52,8 +52,10 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
           batch_size=128 if gpu else 32,
           learning_rate=1e-4 if gpu else 1e-3,   # a tiny model on few steps needs more
           log_every=10,
-          validate_every=100,
-          checkpoint_every=200,
+          # on the GPU each save is ~0.8 s and each validation ~0.35 s (H200, session 62):
+          # every 100/200 of 5850 steps was 67 s of an encoder's 150 s
+          validate_every=500 if gpu else 100,
+          checkpoint_every=1000 if gpu else 200,
           keep_checkpoints=1,
       ),
       mimictouch=config_dict.create(
