@@ -1,8 +1,8 @@
 """`python -m train.tameso --config=configs/tameso.py`: TaMeSo-bot's own closed-loop tables
 (seed 001, Tables 1 and 3) in simulation: the retrieval-only policy (no RL), k = 3 and a
 uniform choice among them, on the robot with its soft wrist, trials from four initial
-directions (the hole offset at 0, 90, 180 and 270 deg), each ending at success, a safety
-stop or the seed's 30 s time limit; the masked encoder against the unmasked one ("w/o
+directions (the hole offset at 0, 90, 180 and 270 deg), each ending at success or the
+seed's 30 s time limit, with no force stop (the seed has none); the masked encoder against the unmasked one ("w/o
 mask": the autoencoder objective) on the seen pegs and the masked one on every unseen
 condition.
 
@@ -57,6 +57,11 @@ def get_config(preset: str = "cpu") -> config_dict.ConfigDict:
   # seed 001's trials time out after 30 s (its demonstrations last 3-6 s): 300 steps at
   # the robot's 10 Hz. train.residual's 8 s episodes cut the retrieval's slower searches.
   cfg.env.episode_length = int(round(TIME_LIMIT_S / cfg.env.ctrl_dt))
+  # nor does a seed 001 trial stop on force; train.residual's 10 N stop is an RL safety
+  # constraint. The teleoperator presses past it (9 of the CPU memory's 16 demonstrations
+  # peak above 10 N at the wrist, up to 24 N), and the retrieval replays that pressing.
+  # The episodes that cross `task.force_limit` are still counted.
+  cfg.task.terminate_on_force = False
   # seed 001 teleoperated the robot it deploys, soft wrist on, 150 demonstrations each of
   # the 15 and 20 mm pegs: the simulated teleoperator (never repeating itself) on the robot
   # embodiment, which records with the env's soft wrist. The CPU memory is the 20 mm peg.

@@ -61,6 +61,7 @@ def test_both_presets_pass_and_the_gpu_one_is_the_seeds_table():
   assert len(ev.seen) == 2 and len(ev.unseen) == 4
   for cfg in (gpu, tameso_config.get_config()):   # seed 001's trials time out after 30 s
     assert cfg.env.episode_length * cfg.env.ctrl_dt == pytest.approx(30.0)
+    assert not cfg.task.terminate_on_force   # and do not stop on force
 
 
 def test_the_ordering_is_computed_from_the_intervals():
@@ -84,14 +85,23 @@ def test_the_report_puts_the_seeds_numbers_beside_ours():
              _result("masked", "unseen", "peg 15 mm, tilt 3 deg", 8)]
   text = tameso.report_markdown({"config": cfg.to_dict(), "results": results, "memory": "m",
                                  "training": "peg 20 mm", "device": "cpu", "wall_seconds": 1.0})
-  assert "| masked | peg 15 mm | 75.0% [53.1, 88.8] (15/20) | 0 | 3 | 75% (15/20) |" in text
-  assert "| unmasked | peg 15 mm | 20.0% [8.1, 41.6] (4/20) | 0 | 0 | 50% (10/20) |" in text
-  assert "| peg 15 mm, tilt 3 deg | 40.0% [21.9, 61.3] (8/20) | 0 | 0 | 50% (5/10) |" in text
+  assert "| masked | peg 15 mm | 75.0% [53.1, 88.8] (15/20) | 0 | 1.0 N | 3 | 75% (15/20) |" in text
+  assert "| unmasked | peg 15 mm | 20.0% [8.1, 41.6] (4/20) | 0 | 1.0 N | 0 | 50% (10/20) |" in text
+  assert "| peg 15 mm, tilt 3 deg | 40.0% [21.9, 61.3] (8/20) | 0 | 1.0 N | 0 | 50% (5/10) |" in text
   # by direction: 5 episodes each, the successes filling the first directions
   assert "| masked | seen | peg 15 mm | 100% | 100% | 100% | 0% |" in text
   assert "Training distribution (the memory's demonstrations): peg 20 mm." in text
   assert "Wall time: 1 s. The " in text
-  assert "each ending at success, a safety stop or its 30 s time limit (seed 001: 30 s)" in text
+  # seed 001's trials end at success or 30 s; the episodes over the force limit are counted
+  assert ("each ending at success or its 30 s time limit (seed 001: 30 s), no force stop "
+          "(seed 001 has none; an episode whose load crossed 10 N is counted, not stopped)") in text
+  assert "| encoder | condition | success [95% CI] | over 10 N | mean peak load |" in text
+  stopped = cfg.to_dict()
+  stopped["task"]["terminate_on_force"] = True
+  text = tameso.report_markdown({"config": stopped, "results": results, "memory": "m",
+                                 "training": "peg 20 mm", "device": "cpu", "wall_seconds": 1.0})
+  assert "time limit (seed 001: 30 s), a safety stop (load over 10 N); memory" in text
+  assert "| condition | success [95% CI] | safety stops | mean peak load |" in text
   resumed = tameso.report_markdown({"config": cfg.to_dict(), "results": results, "memory": "m",
                                     "training": "peg 20 mm", "device": "cpu",
                                     "wall_seconds": 1.0, "cells_from_earlier_calls": 2})

@@ -156,8 +156,8 @@ def evaluate(cfg, priors: dict, workdir: str, progress: bool = True) -> list[dic
         done[_cell_key(name, split, condition)] = r
         files.write_json(path, {"settings": settings, "cells": done}, indent=2)
         tqdm.write(f"[tameso] {name} on {split} {r['condition']}: {r['successes']}/"
-                   f"{r['episodes']} = {fmt_rate(r)}, {r['safety_stops']} safety stops, "
-                   f"{r['blowups']} blow-ups")
+                   f"{r['episodes']} = {fmt_rate(r)}, {r['safety_stops']} over the force "
+                   f"limit, {r['blowups']} blow-ups")
     jax.clear_caches()   # XLA:CPU maps each executable; one scene's are not reused
   bar.close()
   return [done[_cell_key(name, split, c)] for split, c in conditions for name in priors
@@ -195,9 +195,19 @@ def _earlier(report: dict) -> str:
           f"calls, kept in {CELLS})") if n else ""
 
 
+def _force_protocol(cfg: dict) -> tuple[str, str]:
+  """(how an episode ends, the force column's header), by `task.terminate_on_force`."""
+  limit = f"{cfg['task']['force_limit']:g} N"
+  if cfg["task"]["terminate_on_force"]:
+    return "a safety stop (load over " + limit + ")", "safety stops"
+  return (f"no force stop (seed 001 has none; an episode whose load crossed {limit} is "
+          f"counted, not stopped)", f"over {limit}")
+
+
 def report_markdown(report: dict) -> str:
   results, cfg = report["results"], report["config"]
   ev = cfg["evaluation"]
+  ending, force_column = _force_protocol(cfg)
   lines = ["# TaMeSo-bot closed loop (seed 001, Tables 1 and 3): report", "",
            f"Device: {report['device']}. Wall time: {report['wall_seconds']:.0f} s"
            f"{_earlier(report)}. The "
@@ -205,25 +215,27 @@ def report_markdown(report: dict) -> str:
            f"wrist {'on' if cfg['env']['soft_wrist'] else 'off'}, {ev['episodes_per_direction']} "
            f"episodes from each of {len(ev['directions'])} directions "
            f"({', '.join(f'{math.degrees(d):g}' for d in ev['directions'])} deg) per cell, "
-           f"each ending at success, a safety stop or its "
+           f"each ending at success or its "
            f"{cfg['env']['episode_length'] * cfg['env']['ctrl_dt']:g} s time limit (seed 001: "
-           f"{tameso_config.TIME_LIMIT_S:g} s); memory: {report['memory']}.", "",
+           f"{tameso_config.TIME_LIMIT_S:g} s), {ending}; memory: {report['memory']}.", "",
            "## Table 1: seen conditions", "",
-           "| encoder | condition | success [95% CI] | safety stops | blow-ups | seed 001 (real "
-           "robot) |",
-           "|---|---|---|---|---|---|"]
+           f"| encoder | condition | success [95% CI] | {force_column} | mean peak load | "
+           "blow-ups | seed 001 (real robot) |",
+           "|---|---|---|---|---|---|---|"]
   for r in results:
     if r["split"] == "seen":
       seed = _seed(SEED_TABLE_1.get((r["encoder"], r["condition"])))
       lines.append(f"| {r['encoder']} | {r['condition']} | {fmt_rate(r)} ({r['successes']}/"
-                   f"{r['episodes']}) | {r['safety_stops']} | {r['blowups']} | {seed} |")
+                   f"{r['episodes']}) | {r['safety_stops']} | {r['peak_force_mean']:.1f} N | "
+                   f"{r['blowups']} | {seed} |")
   lines += ["", "## Table 3: unseen conditions (masked encoder)", "",
-            "| condition | success [95% CI] | safety stops | blow-ups | seed 001 (real robot) |",
-            "|---|---|---|---|---|"]
+            f"| condition | success [95% CI] | {force_column} | mean peak load | blow-ups | "
+            "seed 001 (real robot) |",
+            "|---|---|---|---|---|---|"]
   for r in results:
     if r["split"] == "unseen":
       lines.append(f"| {r['condition']} | {fmt_rate(r)} ({r['successes']}/{r['episodes']}) | "
-                   f"{r['safety_stops']} | {r['blowups']} | "
+                   f"{r['safety_stops']} | {r['peak_force_mean']:.1f} N | {r['blowups']} | "
                    f"{_seed(SEED_TABLE_3.get(r['condition']))} |")
   lines += ["", "## By initial direction", "",
             "| encoder | split | condition | " + " | ".join(
