@@ -2,9 +2,9 @@
 (seed 001, Tables 1 and 3) in simulation: the retrieval-only policy (no RL), k = 3 and a
 uniform choice among them, on the robot with its soft wrist, trials from four initial
 directions (the hole offset at 0, 90, 180 and 270 deg), each ending at success or the
-seed's 30 s time limit, with no force stop (the seed has none); the masked encoder against the unmasked one ("w/o
-mask": the autoencoder objective) on the seen pegs and the masked one on every unseen
-condition.
+seed's 30 s time limit, with no force stop (the seed has none); the masked encoder
+against the unmasked one ("w/o mask": the autoencoder objective) on the seen pegs and
+the masked one on every unseen condition.
 
 The env, encoder and prior settings are `configs/residual.py`'s (the same preset); the
 memory is the seed's: teleoperated on the robot itself, soft wrist on, 150 demonstrations

@@ -42,6 +42,20 @@ def nearest_action(queries: jax.Array, keys: jax.Array, actions: jax.Array) -> j
   return actions[index[:, 0]]
 
 
+def reference_predictions(database_targets: np.ndarray, query_windows: dict[str, np.ndarray]
+                          ) -> dict[str, np.ndarray]:
+  """[Q, A] predictions that use no retrieval, to read the retrieval errors against:
+  "mean_action", the database's mean action at every query; "previous_action", the
+  query's own action one step before (zero at an episode's first step, as its history
+  holds). `query_windows` is `every_step_windows`'s output (actions [Q, H, A], H >= 2)."""
+  actions = query_windows["action"]
+  if actions.shape[1] < 2:
+    raise ValueError(f"the query windows hold H = {actions.shape[1]} step(s); the previous "
+                     "action needs H >= 2")
+  mean = np.broadcast_to(np.mean(database_targets, axis=0), actions[:, -1].shape)
+  return {"mean_action": np.array(mean), "previous_action": actions[:, -2].copy()}
+
+
 def every_step_windows(episodes: list[dict[str, np.ndarray]], window: int,
                        pad: str) -> dict[str, np.ndarray]:
   """History windows ending at every step t of every episode, in the layout of the masked

@@ -88,6 +88,22 @@ def test_every_step_windows_cover_every_step_with_padded_histories():
   np.testing.assert_allclose(w["action"][1][1:], a["action"][:2], rtol=1e-6)
 
 
+def test_reference_predictions_are_the_database_mean_and_the_previous_action():
+  episodes = [_arrays(6, 0), _arrays(4, 1)]
+  w = rev.every_step_windows(episodes, 2, "left")
+  database = np.array([[1.0, 0, 0, 0, 0, 0], [3.0, 2.0, 0, 0, 0, -4.0]])
+  refs = rev.reference_predictions(database, w)
+  np.testing.assert_array_equal(refs["mean_action"],
+                                np.tile([[2.0, 1.0, 0, 0, 0, -2.0]], (10, 1)))
+  # each episode's first step has no previous action (its history holds zeros)
+  for a, start in ((episodes[0], 0), (episodes[1], 6)):
+    np.testing.assert_array_equal(refs["previous_action"][start], 0.0)
+    np.testing.assert_allclose(refs["previous_action"][start + 1:start + len(a["action"])],
+                               a["action"][:-1], rtol=1e-6)
+  with pytest.raises(ValueError, match="H = 1"):
+    rev.reference_predictions(database, rev.every_step_windows(episodes, 1, "left"))
+
+
 def test_naive_features_leave_out_only_the_current_action():
   from models.masked_trajectory_encoder import TrajectoryWindow
   rng = np.random.default_rng(2)
@@ -233,6 +249,20 @@ def test_ordering_verdict_compares_pairs():
   assert "fewer than two" in report.ordering_verdict("m", seed, {"full": 1.0})
 
 
+def test_reference_sentence_says_whether_retrieval_beats_predicting_without_it():
+  refs = {"mean_action": 1.2, "previous_action": 0.8}
+  lost = report.reference_sentence({"naive": 1.22, "full": 1.6}, refs)
+  assert lost.startswith("No variant predicts the recorded action better than the database's "
+                         "mean action (1.200 mm; the best variant, Naive state-action "
+                         "concatenation, 1.220 mm)")
+  assert "not evidence about the encoders" in lost and "gives 0.800 mm, below every" in lost
+  won = report.reference_sentence({"naive": 1.1, "full": 0.5, "no_masking": 1.3}, refs)
+  assert won.startswith("2 of 3 variants predict the recorded action better than the database's "
+                        "mean action (1.200 mm): Ours (full) (0.500), Naive state-action "
+                        "concatenation (1.100).")
+  assert "gives 0.800 mm, above the best variant." in won
+
+
 def test_unknown_variant_names_the_field():
   assert evaluation.parse_variants("naive, full,tactile") == (["naive", "full"], ["tactile"])
   with pytest.raises(ValueError, match=r"config.variants: unknown variant\(s\) \['fulll'\]"):
@@ -320,6 +350,11 @@ def test_end_to_end_writes_report_results_and_plots(datasets, tmp_path):
   assert ("| Naive state-action concatenation | " + f"{v['naive']['position_mm']['rmse']:.3f}"
           in written)
   assert "8.055 ± 6.776" in written and "| 0.62 |" in written
+  refs = saved["tameso"]["references"]
+  assert refs["mean_action"]["position_mm"]["rmse"] > 0
+  assert (f"| the database's mean action | {refs['mean_action']['position_mm']['rmse']:.3f} |"
+          in written)
+  assert saved["verdicts"]["table5_references"] in written
   expected = report.ordering_verdict(
       "Table 1 MSE", report.SEED_TABLE1,
       {m: e[f"tactile_audio/{m}"]["mse_mean"] for m in evaluation.MODES})

@@ -87,7 +87,8 @@ def test_the_report_puts_the_seeds_numbers_beside_ours():
                                  "training": "peg 20 mm", "device": "cpu", "wall_seconds": 1.0})
   assert "| masked | peg 15 mm | 75.0% [53.1, 88.8] (15/20) | 0 | 1.0 N | 3 | 75% (15/20) |" in text
   assert "| unmasked | peg 15 mm | 20.0% [8.1, 41.6] (4/20) | 0 | 1.0 N | 0 | 50% (10/20) |" in text
-  assert "| peg 15 mm, tilt 3 deg | 40.0% [21.9, 61.3] (8/20) | 0 | 1.0 N | 0 | 50% (5/10) |" in text
+  assert ("| peg 15 mm, tilt 3 deg | 40.0% [21.9, 61.3] (8/20) | 0 | 1.0 N | 0 | 50% (5/10) |"
+          in text)
   # by direction: 5 episodes each, the successes filling the first directions
   assert "| masked | seen | peg 15 mm | 100% | 100% | 100% | 0% |" in text
   assert "Training distribution (the memory's demonstrations): peg 20 mm." in text

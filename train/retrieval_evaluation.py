@@ -203,6 +203,16 @@ def evaluate_tameso(config, names: list[str], timings: dict) -> dict:
          "action_scale": {"position_m": position_scale, "rotation_rad": rotation_scale},
          "rotation_commanded": bool(any(np.any(a["action"][:, 3:] != 0) for a in arrays)),
          "variants": {}, "errors": {}}
+  # predictions without retrieval, over the same query steps as every variant's (each H
+  # makes a window at every step)
+  q_pairs = retrieval_eval.every_step_windows(queries, 2, t.pad)
+  references = retrieval_eval.reference_predictions(
+      retrieval_eval.every_step_windows(database, 2, t.pad)["target"], q_pairs)
+  out["references"] = {
+      ref: {"position_mm": {k: float(v) for k, v in retrieval_eval.error_summary(
+          retrieval_eval.action_errors(jnp.asarray(prediction), jnp.asarray(q_pairs["target"]),
+                                       position_scale, rotation_scale)[0]).items()}}
+      for ref, prediction in references.items()}
   for name in names:
     variant = TAMESO_VARIANTS[name]
     h = tameso_window(config, name)

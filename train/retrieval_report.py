@@ -72,6 +72,38 @@ def ordering_verdict(metric: str, seed: dict, sim: dict, tolerance: float = 1e-6
           f"ordering {verdict} in simulation ({agree} of {total} pairs in the seed's order{ties}).")
 
 
+REFERENCE_LABELS = {"mean_action": "the database's mean action",
+                    "previous_action": "the query's previous action (a_t = a_{t-1})"}
+
+
+def reference_sentence(sim: dict[str, float], references: dict[str, float]) -> str:
+  """One sentence on the variants' position RMSEs `sim` against predictions that use no
+  retrieval (`references`: mean_action, previous_action RMSEs)."""
+  mean, previous = references["mean_action"], references["previous_action"]
+  best = min(sim, key=sim.get)
+  beat = [n for n in sim if sim[n] < mean]
+  if not beat:
+    text = (f"No variant predicts the recorded action better than the database's mean action "
+            f"({mean:.3f} mm; the best variant, {LABELS.get(best, best)}, {sim[best]:.3f} mm). "
+            "k = 1 retrieval copies one neighbour's action with its noise, so it loses to the "
+            "mean when the part of the next action that the window cannot predict outweighs "
+            "the part it can. On these demonstrations the variants' differences are therefore "
+            "not evidence about the encoders.")
+  else:
+    text = (f"{len(beat)} of {len(sim)} variants predict the recorded action better than the "
+            f"database's mean action ({mean:.3f} mm): "
+            + ", ".join(f"{LABELS.get(n, n)} ({sim[n]:.3f})" for n in sorted(beat, key=sim.get))
+            + ".")
+  if previous < sim[best]:
+    text += (f" Repeating the query's previous action gives {previous:.3f} mm, below every "
+             "variant: the demonstrator's actions are more predictable from its last action "
+             "than from the sensed state.")
+  else:
+    text += (f" Repeating the query's previous action gives {previous:.3f} mm, above the best "
+             "variant.")
+  return text
+
+
 def _fmt(x, digits=3):
   return "-" if x is None else f"{x:.{digits}f}"
 
@@ -141,6 +173,16 @@ def build_report(results: dict) -> str:
         lines += [sentence, ""]
       if table == "5":
         lines += ["CDFs: `cdf_position.png`, `cdf_rotation.png`.", ""]
+        refs = t.get("references")
+        if refs:
+          lines += ["Predictions without retrieval, on the same query steps:", "",
+                    "| Reference | Position RMSE [mm] (sim) |", "|---|---|"]
+          lines += [f"| {REFERENCE_LABELS[r]} | {refs[r]['position_mm']['rmse']:.3f} |"
+                    for r in REFERENCE_LABELS]
+          sentence = reference_sentence({n: v[n]["position_mm"]["rmse"] for n in v},
+                                        {r: refs[r]["position_mm"]["rmse"] for r in refs})
+          verdicts["table5_references"] = sentence
+          lines += ["", sentence, ""]
     rows = [r for r in ("no_context", "no_ft", "no_arm", "no_grip", "full") if r in v]
     if rows:
       lines += ["### Table 6", "", "| Input contexts | w_ft | w_arm | w_grip | "
