@@ -63,7 +63,11 @@ def test_a_complete_dataset_is_valid_and_loads(tmp_path):
   assert len(saved["episodes"][2]["sha256"]) == 64
   demos = retarget.load_robot_rate(d, ctrl_dt=0.2, action_scale=0.002)
   assert len(demos.length) == 3
-  assert windows.load_windows(manifest.check_dataset(d), 4, "left")["taxels"].shape[1:] == (4, 9, 3)
+  loaded = windows.load_windows(manifest.check_dataset(d), 4, "left")
+  assert loaded["taxels"].shape[1:] == (4, 9, 3)
+  # arm positions relative to the recorded hole, its first window the episode's first steps
+  first = ep.read_episode(manifest.check_dataset(d)[0])[0]["observations/ee_pose"][:4, :3]
+  np.testing.assert_allclose(loaded["arm"][0, :, :3], first - ATTRS["hole_pos"], rtol=1e-5)
 
 
 def test_a_dataset_without_manifest_is_refused_by_every_loader_naming_the_resume(tmp_path):
@@ -224,10 +228,29 @@ def test_leftover_temporary_files_are_reported_not_read(tmp_path):
 def test_robot_rate_datasets_carry_a_manifest_and_say_how_to_rebuild(tmp_path):
   from tests.residual_fixtures import synthetic_demos
   d = str(tmp_path / "robot_rate")
-  files = retarget.write_robot_rate_dataset(synthetic_demos(np.random.default_rng(0), d=3, t=6),
-                                            d, fps=5.0)
+  demos = synthetic_demos(np.random.default_rng(0), d=3, t=6)
+  files = retarget.write_robot_rate_dataset(demos, d, fps=5.0)
   assert manifest.check_dataset(d) == files
-  assert windows.load_windows(files, 3, "left")["taxels"].shape[1:] == (3, 9, 3)
+  loaded = windows.load_windows(files, 3, "left")
+  assert loaded["taxels"].shape[1:] == (3, 9, 3)
+  # hole-relative already: the first window's arm positions are the memory's own
+  np.testing.assert_allclose(loaded["arm"][0, :, :3], demos.hand_rel[0, :3], rtol=1e-6)
   os.remove(os.path.join(d, manifest.MANIFEST))   # killed before its manifest
   with pytest.raises(manifest.DatasetError, match=f"delete {d}; the job that wrote it"):
     windows.load_windows(files, 3, "left")
+
+
+def test_recorded_poses_become_relative_to_the_episodes_hole():
+  t = 4
+  arrays = {"observations/ee_pose": np.tile([0.01, -0.02, 0.05, 1, 0, 0, 0], (t, 1)),
+            "observations/gripper_pose": np.tile([0.0, 0.0, 0.04, 1, 0, 0, 0], (t, 1)),
+            "action": np.zeros((t, 6))}
+  moved = windows.hole_relative(arrays, {"hole_pos": [0.004, 0.003, 0.0]})
+  np.testing.assert_allclose(moved["observations/ee_pose"][:, :3], [[0.006, -0.023, 0.05]] * t,
+                             rtol=1e-6)
+  np.testing.assert_allclose(moved["observations/gripper_pose"][:, :3],
+                             [[-0.004, -0.003, 0.04]] * t, rtol=1e-6)
+  np.testing.assert_array_equal(moved["observations/ee_pose"][:, 3:], arrays[
+      "observations/ee_pose"][:, 3:])   # orientations unchanged
+  assert np.asarray(arrays["observations/ee_pose"])[0, 0] == 0.01   # the input is not changed
+  assert windows.hole_relative(arrays, {}) is arrays   # a robot-rate file: relative already

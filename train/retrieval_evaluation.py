@@ -194,7 +194,8 @@ def evaluate_tameso(config, names: list[str], timings: dict) -> dict:
   files, arrays, attrs, described = _demonstrations(config, "tameso")
   _check_tameso_data(config, names, files, arrays)
   database_files, query_files = masked_job.split_episodes(files, t.train_fraction, config.seed)
-  by_file = dict(zip(files, arrays))
+  # poses relative to each episode's hole, as the encoders' training windows have them
+  by_file = {f: window_files.hole_relative(a, at) for f, a, at in zip(files, arrays, attrs)}
   database = [by_file[f] for f in database_files]
   queries = [by_file[f] for f in query_files]
   position_scale, rotation_scale = _action_scale(files, attrs)

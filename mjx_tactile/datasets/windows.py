@@ -3,7 +3,9 @@ sliding windows of episode files (its training data) and the window ending at ev
 of robot-rate demonstrations (a retrieval memory's keys).
 
 Streams: taxels [W, H, 9, 3] (one pad's forces), action [W, H, 6], ft [W, H, 6],
-arm [W, H, 7], gripper [W, H, 7]. W windows, H window length.
+arm [W, H, 7], gripper [W, H, 7]. W windows, H window length. Arm and gripper positions
+are relative to the episode's hole, the frame seed 001's robot records in (its hole is
+fixed; the sim's moves, and the hand starts at the origin).
 """
 
 import numpy as np
@@ -14,6 +16,23 @@ from mjx_tactile.datasets import manifest, retarget
 STREAMS = ("taxels", "action", "ft", "arm", "gripper")
 
 
+def hole_relative(arrays: dict, attrs: dict) -> dict:
+  """`arrays` with observations/ee_pose and gripper_pose [T, 7] positions made relative to
+  the hole: a recorded PegInsertion episode holds its hole position in attrs["hole_pos"],
+  which is subtracted; a file without it (the robot-rate memories of
+  `retarget.write_robot_rate_dataset`) is hole-relative already and returned as is."""
+  if "hole_pos" not in attrs:
+    return arrays
+  hole = np.asarray(attrs["hole_pos"], np.float32)
+  out = dict(arrays)
+  for key in ("observations/ee_pose", "observations/gripper_pose"):
+    if key in arrays:
+      pose = np.array(arrays[key], np.float32)
+      pose[:, :3] -= hole
+      out[key] = pose
+  return out
+
+
 def load_windows(files: list[str], window: int, pad: str) -> dict[str, np.ndarray]:
   """Every length-`window` slice of every episode: taxels [W, H, 9, 3] (the pad's forces),
   action [W, H, 6], ft [W, H, 6], arm [W, H, 7], gripper [W, H, 7], episode [W]. The
@@ -22,6 +41,7 @@ def load_windows(files: list[str], window: int, pad: str) -> dict[str, np.ndarra
   out = {k: [] for k in ("taxels", "action", "ft", "arm", "gripper", "episode")}
   for e, path in enumerate(files):
     arrays, attrs = episode_files.read_episode(path)
+    arrays = hole_relative(arrays, attrs)
     if "observations/gripper_pose" not in arrays:
       raise episode_files.EpisodeError(
           f"{path}: a {attrs['scene']} episode has no /observations/gripper_pose; trajectory "
