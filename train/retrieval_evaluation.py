@@ -188,6 +188,10 @@ def _encode(fn, params, windows, index, stats, chunk=512) -> np.ndarray:
   return np.concatenate(out)
 
 
+def _summary(errors) -> dict[str, float]:
+  return {k: float(v) for k, v in retrieval_eval.error_summary(errors).items()}
+
+
 def evaluate_tameso(config, names: list[str], timings: dict) -> dict:
   """Seed 001 Tables 5-7: per variant, errors of k = 1 retrieval for every query step."""
   t = config.tameso
@@ -207,13 +211,13 @@ def evaluate_tameso(config, names: list[str], timings: dict) -> dict:
   # predictions without retrieval, over the same query steps as every variant's (each H
   # makes a window at every step)
   q_pairs = retrieval_eval.every_step_windows(queries, 2, t.pad)
-  references = retrieval_eval.reference_predictions(
-      retrieval_eval.every_step_windows(database, 2, t.pad)["target"], q_pairs)
+  database_actions = np.concatenate([e["action"] for e in database]).astype(np.float32)
   out["references"] = {
-      ref: {"position_mm": {k: float(v) for k, v in retrieval_eval.error_summary(
-          retrieval_eval.action_errors(jnp.asarray(prediction), jnp.asarray(q_pairs["target"]),
-                                       position_scale, rotation_scale)[0]).items()}}
-      for ref, prediction in references.items()}
+      ref: {"position_mm": _summary(retrieval_eval.action_errors(
+          jnp.asarray(prediction), jnp.asarray(q_pairs["target"]), position_scale,
+          rotation_scale)[0])}
+      for ref, prediction in retrieval_eval.reference_predictions(database_actions,
+                                                                  q_pairs).items()}
   for name in names:
     variant = TAMESO_VARIANTS[name]
     h = tameso_window(config, name)
@@ -248,8 +252,7 @@ def evaluate_tameso(config, names: list[str], timings: dict) -> dict:
           "window": h, "weights": [cfg.model.w_ft, cfg.model.w_arm, cfg.model.w_grip],
           "kind": variant.kind, "feature_dim": int(keys.shape[1]), "query_steps": int(len(q_index)),
           "database_steps": int(len(db_index)), "training": training,
-          "position_mm": {k: float(v) for k, v in retrieval_eval.error_summary(position).items()},
-          "rotation_deg": {k: float(v) for k, v in retrieval_eval.error_summary(rotation).items()}}
+          "position_mm": _summary(position), "rotation_deg": _summary(rotation)}
       out["errors"][name] = (np.asarray(position), np.asarray(rotation))
       p = out["variants"][name]["position_mm"]
       r = out["variants"][name]["rotation_deg"]

@@ -199,7 +199,7 @@ def _force_protocol(cfg: dict) -> tuple[str, str]:
   """(how an episode ends, the force column's header), by `task.terminate_on_force`."""
   limit = f"{cfg['task']['force_limit']:g} N"
   if cfg["task"]["terminate_on_force"]:
-    return "a safety stop (load over " + limit + ")", "safety stops"
+    return f"a safety stop (load over {limit})", "safety stops"
   return (f"no force stop (seed 001 has none; an episode whose load crossed {limit} is "
           f"counted, not stopped)", f"over {limit}")
 
