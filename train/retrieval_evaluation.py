@@ -218,6 +218,8 @@ def evaluate_tameso(config, names: list[str], timings: dict) -> dict:
           rotation_scale)[0])}
       for ref, prediction in retrieval_eval.reference_predictions(database_actions,
                                                                   q_pairs).items()}
+  print("[eval_retrieval] references without retrieval: " + ", ".join(
+      f"{ref} {v['position_mm']['rmse']:.3f} mm" for ref, v in out["references"].items()))
   for name in names:
     variant = TAMESO_VARIANTS[name]
     h = tameso_window(config, name)
