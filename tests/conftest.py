@@ -12,14 +12,26 @@ if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
   os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
                              + " --xla_backend_optimization_level=1").strip()
 
+import atexit  # noqa: E402
+import shutil  # noqa: E402
 import tempfile  # noqa: E402
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
-# Within one session, a program compiled twice (a resumed brax PPO run rebuilds the same
-# training step) is compiled once; a fresh directory per session keeps runs independent.
-jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp(prefix="jax_cache_"))
+from mjx_tactile import compilation_cache  # noqa: E402
+
+# One compilation cache per suite run, shared by the xdist controller's workers (they
+# inherit the variable) and by every CLI a test starts (they read MJX_TACTILE_JAX_CACHE):
+# a program compiled twice anywhere in the run (a resumed PPO run rebuilding its training
+# step, a CLI compiling a fixture's env) is compiled once. A fresh directory per run keeps
+# runs independent of each other and of the user's ~/.cache; its maker removes it.
+SUITE_CACHE_VAR = "MJX_TACTILE_SUITE_CACHE"
+if not os.environ.get(SUITE_CACHE_VAR):
+  os.environ[SUITE_CACHE_VAR] = tempfile.mkdtemp(prefix="jax_cache_")
+  atexit.register(shutil.rmtree, os.environ[SUITE_CACHE_VAR], ignore_errors=True)
+os.environ[compilation_cache.ENV_VAR] = os.environ[SUITE_CACHE_VAR]
+jax.config.update("jax_compilation_cache_dir", os.environ[SUITE_CACHE_VAR])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
 
 import mjx_tactile  # noqa: E402

@@ -53,6 +53,18 @@ def test_contact_load_is_the_largest_tared_wrist_or_pad_shear_force():
   np.testing.assert_allclose(residual_insertion.contact_load(obs, info), 9.0, rtol=1e-6)
 
 
+def test_a_load_over_the_limit_is_counted_and_ends_the_episode_only_when_asked():
+  load = jnp.array([4.0, 10.0, 10.5, 30.0, 30.0])
+  blowup = jnp.array([False, False, False, False, True])
+  for terminate in (True, False):
+    unsafe, stopped = residual_insertion.force_stop(load, blowup, 10.0, terminate)
+    # over the limit strictly, and a blow-up's load is not a safety stop
+    np.testing.assert_array_equal(unsafe, [False, False, True, True, False])
+    # a blow-up always ends the episode; an unsafe step only with terminate_on_force
+    np.testing.assert_array_equal(stopped, [False, False, terminate, terminate, True])
+  assert residual_insertion.default_config().terminate_on_force   # train.residual's safety
+
+
 # -- the masked-trajectory-encoder prior -------------------------------------------------
 
 def test_encoder_window_from_the_env_history_equals_the_memory_window():

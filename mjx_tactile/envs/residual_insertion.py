@@ -116,6 +116,15 @@ def contact_load(obs: dict, info: dict) -> jax.Array:
   return jnp.maximum(wrist, jnp.max(pads))
 
 
+def force_stop(load: jax.Array, blowup: jax.Array, force_limit: float,
+               terminate_on_force: bool) -> tuple[jax.Array, jax.Array]:
+  """(unsafe [], stopped []) of one step: `unsafe`, the load crossed `force_limit` (counted
+  as a safety stop whether or not it ends the episode; a blow-up's load is not); `stopped`,
+  the episode ends here by a stop: an unsafe step when `terminate_on_force`, or a blow-up."""
+  unsafe = (load > force_limit) & ~blowup
+  return unsafe, (unsafe & terminate_on_force) | blowup
+
+
 class TaskContext(Wrapper):
   """Hole estimate, tares and an H-step history (`info["history"]`, oldest first)."""
 
@@ -289,11 +298,10 @@ class ResidualInsertion(Wrapper):
     blowup = nxt.metrics["blowup"] > 0
     success = nxt.metrics["success"] > 0
     force = contact_load(nxt.obs, nxt.info)
-    unsafe = (force > cfg.force_limit) & ~blowup
+    unsafe, stopped = force_stop(force, blowup, cfg.force_limit, cfg.terminate_on_force)
     potential = self._potential(nxt)
     actions = nxt.info["history"]["action"]
     jerk = jnp.sum((actions[-1] - 2 * actions[-2] + actions[-3]) ** 2)
-    stopped = (unsafe & cfg.terminate_on_force) | blowup
     progress = progress_reward(potential, state.info["potential"], state.info["potential_start"],
                                stopped, blowup, r.forfeit_progress_on_stop)
     task = (r.progress * progress + r.success * success - r.jerk * jerk
@@ -303,7 +311,7 @@ class ResidualInsertion(Wrapper):
     reward = {"task": task, "expert": r.expert * expert,
               "hybrid": task + r.expert * expert}[r.scheme]
     reward = jnp.where(jnp.isfinite(reward), reward, r.blowup)
-    done = jnp.maximum(nxt.done, (unsafe & cfg.terminate_on_force).astype(jnp.float32))
+    done = jnp.maximum(nxt.done, stopped.astype(jnp.float32))
     info = {**nxt.info, "potential": potential}
     metrics = {**nxt.metrics, "force": force, "safety_stop": unsafe.astype(jnp.float32),
                "reward_task": task, "reward_expert": expert}
