@@ -23,8 +23,9 @@ def make_evaluator(reset_fn: Callable, step_fn: Callable, policy_fn: Callable,
                    episode_length: int, ctrl_dt: float, peak: Sequence[str] = ("force",),
                    flags: Sequence[str] = ("safety_stop", "blowup"), record: int = 0,
                    record_fn: Callable | None = None, policy_init: Callable | None = None,
-                   success_key: str = "success"):
-  """A jitted `(policy_params, reset_args, keys [E]) -> per-episode metrics [E]`.
+                   success_key: str = "success", jit: bool = True):
+  """A jitted `(policy_params, reset_args, keys [E]) -> per-episode metrics [E]` (not jitted
+  with `jit` False: for a caller that jits it inside its own program).
 
   `reset_fn(key, reset_args) -> State` starts an episode (`reset_args` is any pytree,
   shared by the episodes: per-episode gains, runtime randomization, ...); `step_fn(state,
@@ -76,7 +77,7 @@ def make_evaluator(reset_fn: Callable, step_fn: Callable, policy_fn: Callable,
       return out, (episodes, jax.vmap(record_fn)(recorded_first))
     return out
 
-  return jax.jit(run)
+  return jax.jit(run) if jit else run
 
 
 def _signature(args) -> tuple:

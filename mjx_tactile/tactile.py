@@ -223,8 +223,10 @@ class TactileSensors:
     com = data.subtree_com[self._body_rootid[body]]
     return cvel[3:] + jnp.cross(cvel[:3], points - com)
 
-  def _sensor(self, data: mjx.Data, layout: _SensorLayout):
-    """Depth [N], |v.t1| [N], |v.t2| [N] as C MuJoCo, and signed slip [N, 2]."""
+  def _sensor(self, data: mjx.Data, layout: _SensorLayout, geom_size: jax.Array | None = None):
+    """Depth [N], |v.t1| [N], |v.t2| [N] as C MuJoCo, and signed slip [N, 2]; the
+    candidate geoms' sizes from `geom_size` [ngeom, 3] (the model's) where given."""
+    sizes = self._geom_size if geom_size is None else geom_size
     rot = data.geom_xmat[layout.geom_id]
     taxels = data.geom_xpos[layout.geom_id] + jnp.asarray(layout.taxel_local) @ rot.T
     t1 = jnp.asarray(layout.frame_t1) @ rot.T
@@ -238,7 +240,7 @@ class TactileSensors:
     for k, cand in enumerate(layout.candidates):
       local = (taxels - data.geom_xpos[cand.geom_id]) @ data.geom_xmat[cand.geom_id]
       dist = sdf.DISTANCE_BY_GEOM_TYPE[cand.geom_type](local,
-                                                       jnp.asarray(self._geom_size[cand.geom_id]))
+                                                       jnp.asarray(sizes[cand.geom_id]))
       if cand.geom_id in self._offsets:
         dist = dist - self._offsets[cand.geom_id](local)
       pen = jnp.where(active[k], -jnp.minimum(dist, 0.0), 0.0)
@@ -269,11 +271,13 @@ class TactileSensors:
       sensordata = sensordata.at[layout.adr:layout.adr + block.shape[0]].set(block)
     return data.replace(sensordata=sensordata)
 
-  def read(self, data: mjx.Data) -> TaxelReading:
-    """Depth [S, N] and signed in-plane slip [S, N, 2] of all sensors (equal N required)."""
+  def read(self, data: mjx.Data, geom_size: jax.Array | None = None) -> TaxelReading:
+    """Depth [S, N] and signed in-plane slip [S, N, 2] of all sensors (equal N required).
+    `geom_size` [ngeom, 3]: the geoms' sizes to use, e.g. a traced mjx.Model's (default:
+    those of the model the sensors were built from)."""
     if len(set(self.num_taxels)) != 1:
       raise ValueError(f"read() stacks sensors and needs equal taxel counts, got {self.num_taxels}")
-    out = [self._sensor(data, layout) for layout in self._layouts]
+    out = [self._sensor(data, layout, geom_size) for layout in self._layouts]
     return TaxelReading(depth=jnp.stack([o[0] for o in out]),
                         slip=jnp.stack([o[3] for o in out]))
 

@@ -8,6 +8,15 @@ from configs import residual as residual_config
 from train import residual_evaluation
 
 
+class SceneStub:
+  """A base env's scene-sharing interface, for stubbed scenes: every one shares programs."""
+  def shares_programs_with(self, other):
+    return True
+
+  def scene_inputs(self, reference=None):
+    return None
+
+
 def test_evaluation_runs_each_prior_variant_on_the_prior_of_its_modality(tmp_path,
                                                                         monkeypatch):
   """prior_A is the audio prior alone (alpha 0 on the A env), prior the tactile one."""
@@ -17,7 +26,7 @@ def test_evaluation_runs_each_prior_variant_on_the_prior_of_its_modality(tmp_pat
   cfg.video.episodes = 0
   priors = {"T": "tactile prior", "A": "audio prior"}
 
-  class Scene:
+  class Scene(SceneStub):
     def randomization_values(self):
       return {}
   monkeypatch.setattr(residual_evaluation.envs, "make", lambda *a, **k: Scene())
@@ -27,8 +36,8 @@ def test_evaluation_runs_each_prior_variant_on_the_prior_of_its_modality(tmp_pat
                       lambda ppo, env, seed: (None, "fresh"))
   calls = []
 
-  def make_evaluator(env, net, episode_length, ctrl_dt, record):
-    def evaluate(params, args, keys):
+  def make_evaluator(env, net, episode_length, ctrl_dt, record, scene_env):
+    def evaluate(params, args, keys, scene):
       alpha, gain, scale, randomization = args
       calls.append((env, float(alpha), float(gain), params))
       n = len(keys)
@@ -113,7 +122,7 @@ def test_evaluators_compiled_ahead_give_the_same_rows_without_compiling(tmp_path
   cfg.evaluation.unseen = ({"scene.peg_size": 0.02, "randomization.hole_tilt_max": 0.05},)
   cfg.video.episodes = 0
 
-  class Scene:
+  class Scene(SceneStub):
     def randomization_values(self):
       return {"tilt": 0.0}
   monkeypatch.setattr(residual_evaluation.envs, "make", lambda *a, **k: Scene())
@@ -122,8 +131,8 @@ def test_evaluators_compiled_ahead_give_the_same_rows_without_compiling(tmp_path
                       lambda ppo, env, seed: (None, {"w": jnp.ones(2)}))
   jitted = []
 
-  def make_evaluator(env, net, episode_length, ctrl_dt, record):
-    def evaluate(params, args, keys):
+  def make_evaluator(env, net, episode_length, ctrl_dt, record, scene_env):
+    def evaluate(params, args, keys, scene):
       alpha, gain, scale, randomization = args
       draw = jax.vmap(lambda k: jax.random.uniform(k))(keys)     # [E] per-episode
       success = draw < 0.5 + 0.1 * gain + randomization["tilt"] + params["w"][0] - 1.0
@@ -184,3 +193,34 @@ def test_the_evaluator_takes_per_episode_runtime_values_over_the_shared_ones():
   np.testing.assert_array_equal(out["success"], [False, True, False, True])
   np.testing.assert_allclose(out["peak_force"], 0.5)   # the shared tilt, kept
   np.testing.assert_array_equal(run((0, 0), args, keys)["success"], [False] * 4)
+
+
+def test_peg_sizes_share_one_evaluator_per_modality_which_records_for_the_video(monkeypatch):
+  """The 20, 25 and 10 mm groups get one evaluator (the cube peg its own), recording for
+  every scene it serves; only the first seen group keeps the video, and each scene's
+  inputs have the structure of the first one's."""
+  import jax
+  cfg = residual_config.get_config()
+  cfg.evaluation.seen = ({"scene.peg_size": 0.02},)
+  cfg.evaluation.unseen = ({"scene.peg_size": 0.025}, {"scene.peg_size": 0.01},
+                           {"scene.peg_size": 0.02, "randomization.hole_tilt_max": 0.05},
+                           {"scene.peg_shape": "cube"})
+  cfg.video.episodes = 2
+  monkeypatch.setattr(residual_evaluation.task, "env_for_variant", lambda base, *a: base)
+  monkeypatch.setattr(residual_evaluation.ppo, "init_params",
+                      lambda ppo, env, seed: ("net", "fresh"))
+  made = []
+
+  def make_evaluator(env, net, episode_length, ctrl_dt, record, scene_env):
+    made.append((record, scene_env))
+    return f"evaluator {len(made)}"
+  monkeypatch.setattr(residual_evaluation, "make_evaluator", make_evaluator)
+  scenes = residual_evaluation.scene_evaluators(cfg, ["prior", "residual_task"], {"T": None})
+  assert [len(s.runs) for s in scenes] == [2, 1, 1, 1]   # 20 mm (seen, tilt), 25, 10, cube
+  assert [s.evaluator for s in scenes] == ["evaluator 1"] * 3 + ["evaluator 2"]
+  assert [s.records for s in scenes] == [2] * 4 and [s.record for s in scenes] == [2, 0, 0, 0]
+  assert made[0][1] is scenes[0].base and made[1][1] is scenes[3].base
+  structure = jax.tree.structure(scenes[0].inputs)
+  assert [jax.tree.structure(s.inputs) == structure for s in scenes] == [True] * 3 + [False]
+  assert [float(s.inputs["hole_inner_radius"]) for s in scenes[:3]] == pytest.approx(
+      [0.0105, 0.013, 0.0055])

@@ -124,12 +124,14 @@ def test_the_evaluation_passes_each_direction_and_resumes_at_the_next_cell(tmp_p
   compiled, calls = [], []
   monkeypatch.setattr(tameso.task, "env_for_variant", lambda base, task_cfg, v, prior: prior)
   monkeypatch.setattr(tameso.ppo, "init_params", lambda *a: (None, {"w": np.zeros(2)}))
+  # an "evaluator" that names its prior; the scene is its fourth argument
   monkeypatch.setattr(tameso.residual_evaluation, "make_evaluator",
-                      lambda env, *a: compiled.append(env) or env)
+                      lambda env, *a, **k: compiled.append(env) or (lambda p, a, k, scene: env))
 
-  def fake_evaluate(evaluator, params, args, keys, batch):
+  def fake_evaluate(run, params, args, keys, batch):
     alpha, gain, scale, randomization = args
     assert (alpha, gain, scale) == (0.0, 1.0, 0.0)   # the prior alone
+    evaluator = run(params, args, keys)
     calls.append((evaluator, float(randomization["hole_tilt_max"])))
     if len(calls) == stop_at[0]:
       raise KeyboardInterrupt
@@ -172,3 +174,26 @@ def test_the_evaluation_passes_each_direction_and_resumes_at_the_next_cell(tmp_p
   cfg.evaluation.episodes_per_direction = per + 1
   tameso.evaluate(cfg, priors, str(tmp_path), progress=False)
   assert len(calls) == 3
+
+
+def test_every_peg_size_runs_on_one_compiled_evaluator_per_encoder(tmp_path, monkeypatch):
+  cfg = tameso_config.get_config()
+  cfg.evaluation.update(seen=({"scene.peg_size": 0.02},),
+                        unseen=({"scene.peg_size": 0.025}, {"scene.peg_size": 0.01}))
+  compiled, scenes = [], []
+  monkeypatch.setattr(tameso.task, "env_for_variant", lambda base, task_cfg, v, prior: prior)
+  monkeypatch.setattr(tameso.ppo, "init_params", lambda *a: (None, {"w": np.zeros(2)}))
+  monkeypatch.setattr(tameso.residual_evaluation, "make_evaluator",
+                      lambda env, *a, **k: compiled.append(env) or (lambda p, a, k, scene: scene))
+
+  def fake_evaluate(run, params, args, keys, batch):
+    scenes.append(float(run(params, args, keys)["hole_inner_radius"]))
+    n = len(keys["key"])
+    return {"success": np.zeros(n, bool), "time_to_insert": np.full(n, np.nan),
+            "peak_force": np.ones(n), "safety_stop": np.zeros(n), "blowup": np.zeros(n)}
+  monkeypatch.setattr(tameso.evaluation, "evaluate", fake_evaluate)
+  tameso.evaluate(cfg, {"masked": "masked", "unmasked": "unmasked"}, str(tmp_path),
+                  progress=False)
+  assert compiled == ["masked", "unmasked"]
+  # each cell ran on its own scene: the 20 mm hole with both encoders, then 25 and 10 mm
+  assert scenes == pytest.approx([0.0105, 0.0105, 0.013, 0.0055])

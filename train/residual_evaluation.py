@@ -1,8 +1,10 @@
 """The main job's evaluation: every variant under every seen and unseen condition of
 seed 001 on the robot embodiment, through `mjx_tactile.evaluation`. Conditions that
-differ only in runtime randomization (hole offset, tilt, grasp misalignment) share one
-compiled evaluator per scene and modality; the prior alone, residuals and PPO from
-scratch share it too (alpha, prior gain and policy scale are runtime values)."""
+differ only in runtime randomization (hole offset, tilt, grasp misalignment) are one scene
+group; every group of a modality whose scene shares programs with the first one's (peg
+sizes: the scene is the program's input, `MjxEnv.scene_inputs`) shares one compiled
+evaluator, and the prior alone, residuals and PPO from scratch share it too (alpha, prior
+gain and policy scale are runtime values)."""
 
 import dataclasses
 import math
@@ -126,14 +128,17 @@ def strong_types(tree):
   return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)) if hasattr(x, "dtype") else x, tree)
 
 
-def make_evaluator(env, net, episode_length: int, ctrl_dt: float, record: int = 0):
-  """A jitted `(params, (alpha, prior_gain, policy_scale, randomization), keys [E]) ->
-  per-episode metrics` of brax policy `net` (its deterministic mode) on the residual task
-  `env`; `randomization` holds every RUNTIME_RANDOMIZATION key of the base env. With
+def make_evaluator(env, net, episode_length: int, ctrl_dt: float, record: int = 0,
+                   scene_env=None):
+  """A jitted `(params, (alpha, prior_gain, policy_scale, randomization), keys [E], scene)
+  -> per-episode metrics` of brax policy `net` (its deterministic mode) on the residual
+  task `env`; `randomization` holds every RUNTIME_RANDOMIZATION key of the base env. With
   `record` > 0 it also returns (qpos [record, T, nq], mocap_pos, mocap_quat) of the first
   `record` episodes for rendering. `keys` may also be `{"key": keys [E], "randomization":
   {name: [E]}}`: per-episode runtime values over the shared ones (train.tameso's four
-  directions in one batch)."""
+  directions in one batch). With `scene_env` (the PegInsertion under `env`), `scene` is
+  a scene's `scene_inputs(reference=scene_env)`, and one compile evaluates every scene
+  that shares programs with `scene_env` (peg sizes); without it `scene` is None."""
   dist = net.parametric_action_distribution
 
   def reset(key, args):
@@ -152,11 +157,15 @@ def make_evaluator(env, net, episode_length: int, ctrl_dt: float, record: int = 
     return d.qpos, d.mocap_pos, d.mocap_quat
 
   inner = evaluation.make_evaluator(reset, env.step, policy, episode_length, ctrl_dt,
-                                    record=record, record_fn=pose)
+                                    record=record, record_fn=pose, jit=False)
 
   @jax.jit
-  def run(params, args, keys):
-    out = inner((params, args[2]), args, keys)
+  def run(params, args, keys, scene=None):
+    if scene_env is None:
+      out = inner((params, args[2]), args, keys)
+    else:
+      with scene_env.bound_to(scene):
+        out = inner((params, args[2]), args, keys)
     if not record:
       return out
     out, ((qpos, _, _), (_, mocap_pos, mocap_quat)) = out
@@ -179,14 +188,24 @@ def variant_params(cfg, name: str, variant: task.Variant, env, base, priors: dic
 
 @dataclasses.dataclass
 class SceneEvaluator:
-  """One scene group's compiled evaluator for one modality, and what runs on it."""
+  """One scene group's evaluator for one modality, and what runs on it."""
   runs: list            # (split, condition, randomization values) of the group
   modality: str
   env: object           # the residual task env of that scene and modality
   base: object          # its PegInsertion
   fresh: object         # freshly initialised params (the prior's, and the signature's)
   record: int           # episodes whose trajectories are kept for the video
-  evaluator: object     # make_evaluator's jitted run, or `precompiled` of it
+  # make_evaluator's jitted run with `scene_env` (or `precompiled` of it), shared by every
+  # scene of the modality whose base shares programs with the first one's
+  evaluator: object
+  inputs: dict          # this scene's input to it (scene_inputs)
+  records: int          # episodes that evaluator records (for every scene it serves)
+
+  def run(self, params, args, keys):
+    """The evaluator on this scene: metrics, and (qpos, mocap_pos, mocap_quat) where this
+    scene keeps the video's trajectories."""
+    out = self.evaluator(params, args, keys, self.inputs)
+    return out[0] if self.records and not self.record else out
 
 
 def _conditions(ev) -> list[tuple[str, dict]]:
@@ -202,7 +221,7 @@ def scene_evaluators(cfg, variants: list[str], priors: dict) -> list[SceneEvalua
   conditions = _conditions(cfg.evaluation)
   # in the order the variants name them: the video shows the first residual of the list
   modalities = list(dict.fromkeys(p.modality for p in parsed))
-  scenes, video_taken = [], False
+  planned, video_taken = [], False
   for group in evaluation.scene_groups(conditions, RUNTIME_RANDOMIZATION):
     # each condition's own env validates its values (its scene equals the group's)
     runs = [(split, condition, runtime_values(env_overrides(cfg, condition)))
@@ -213,13 +232,26 @@ def scene_evaluators(cfg, variants: list[str], priors: dict) -> list[SceneEvalua
       base = envs.make("PegInsertion", **env_overrides(cfg, group[0][1], needs_audio))
       env = task.env_for_variant(base, cfg.task, task.Variant("residual", "task", modality),
                                  priors[modality])
-      net, fresh = ppo.init_params(cfg.ppo, env, cfg.seed)
       record = cfg.video.episodes if has_seen and not video_taken else 0
       if record and any(v.kind == "residual" and v.modality == modality for v in parsed):
         video_taken = True
-      scenes.append(SceneEvaluator(runs, modality, env, base, fresh, record,
-                                   make_evaluator(env, net, cfg.env.episode_length,
-                                                  cfg.env.ctrl_dt, record)))
+      planned.append((runs, modality, env, base, record))
+  # a modality's evaluator records wherever one of its scenes keeps the video, so that
+  # every scene of it can share that evaluator (one compile for every peg size)
+  records = {m: max(r for _, modality, _, _, r in planned if modality == m) for m in modalities}
+  scenes = []
+  for runs, modality, env, base, record in planned:
+    net, fresh = ppo.init_params(cfg.ppo, env, cfg.seed)
+    owner = next((s for s in scenes if s.modality == modality
+                  and s.base.shares_programs_with(base)), None)
+    if owner is None:
+      evaluator = make_evaluator(env, net, cfg.env.episode_length, cfg.env.ctrl_dt,
+                                 records[modality], scene_env=base)
+      inputs = base.scene_inputs()
+    else:
+      evaluator, inputs = owner.evaluator, base.scene_inputs(reference=owner.base)
+    scenes.append(SceneEvaluator(runs, modality, env, base, fresh, record, evaluator, inputs,
+                                 records[modality]))
   return scenes
 
 
@@ -234,10 +266,13 @@ def compile_scene_evaluators(cfg, scenes: list[SceneEvaluator]) -> float:
   compiles without the GIL: a thread can do this while PPO trains."""
   t0 = time.perf_counter()
   keys = evaluation_keys(cfg)[:max(1, min(cfg.evaluation.batch, cfg.evaluation.episodes))]
+  compiled = {}   # id of a shared evaluator -> its compiled program
   for scene in scenes:
-    args = (np.float32(0.0), np.float32(0.0), np.float32(0.0), scene.runs[0][2])
-    scene.evaluator = evaluation.precompiled(scene.evaluator, strong_types(scene.fresh),
-                                             args, keys)
+    if id(scene.evaluator) not in compiled:
+      args = (np.float32(0.0), np.float32(0.0), np.float32(0.0), scene.runs[0][2])
+      compiled[id(scene.evaluator)] = evaluation.precompiled(
+          scene.evaluator, strong_types(scene.fresh), args, keys, scene.inputs)
+    scene.evaluator = compiled[id(scene.evaluator)]
   return time.perf_counter() - t0
 
 
@@ -268,14 +303,14 @@ def evaluate_all(cfg, variants: list[str], priors: dict, workdir: str,
         if scene.record:
           outs = []
           for first in range(0, ev.episodes, ev.batch):
-            out, traj = scene.evaluator(params, args, keys[first:first + ev.batch])
+            out, traj = scene.run(params, args, keys[first:first + ev.batch])
             if v.kind == "residual" and video is None and split == "seen":
               video = {"variant": name, "condition": condition_name(condition),
                        "traj": jax.device_get(traj), "overrides": env_overrides(cfg, condition)}
             outs.append(jax.device_get(out))
           merged = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
         else:
-          merged = evaluation.evaluate(scene.evaluator, params, args, keys, ev.batch)
+          merged = evaluation.evaluate(scene.run, params, args, keys, ev.batch)
         results.append({"variant": name, "split": split, "condition": condition_name(condition),
                         **evaluation.summarise(merged)})
         tqdm.write(residual_report.result_line(results[-1]))

@@ -10,9 +10,9 @@ soft wrist. Each condition is tried from four initial directions (the hole's off
 under the peg at 0, 90, 180 and 270 deg), the same starts for every encoder. Stages:
 demonstrations (`train.peg_memory`, as train.residual's; generated when absent) -> one
 encoder and prior per `encoders` entry (masked, and the unmasked "w/o mask" ablation;
-each in its own resumable run directory) -> evaluation (one compile per scene and
-encoder) -> `results.json` and `report.md` with the seed's numbers beside ours and the
-seed's ordering computed.
+each in its own resumable run directory) -> evaluation (one compile per encoder for
+every peg size: the scene is the program's input) -> `results.json` and `report.md`
+with the seed's numbers beside ours and the seed's ordering computed.
 """
 
 import math
@@ -126,6 +126,9 @@ def evaluate(cfg, priors: dict, workdir: str, progress: bool = True) -> list[dic
       for d in range(len(ev.directions))]),
       "randomization": {"hole_offset_direction": np.repeat(
           np.asarray(ev.directions, np.float32), per)}}
+  # per encoder, (base env, evaluator) of each compile so far: a scene that shares
+  # programs with one of their bases (another peg size) runs on its evaluator
+  compiled = {name: [] for name in priors}
   for group in evaluation.scene_groups(conditions, RUNTIME_RANDOMIZATION):
     base = envs.make("PegInsertion", **residual_evaluation.env_overrides(cfg, group[0][1]))
     runs = [(split, condition,
@@ -138,13 +141,18 @@ def evaluate(cfg, priors: dict, workdir: str, progress: bool = True) -> list[dic
         continue
       env = task.env_for_variant(base, cfg.task, task.Variant("residual", "task", "T"), prior)
       net, fresh = ppo.init_params(cfg.ppo, env, cfg.seed)
-      evaluator = residual_evaluation.make_evaluator(env, net, cfg.env.episode_length,
-                                                     cfg.env.ctrl_dt)
+      owner = next(((b, e) for b, e in compiled[name] if b.shares_programs_with(base)), None)
+      if owner is None:
+        owner = (base, residual_evaluation.make_evaluator(
+            env, net, cfg.env.episode_length, cfg.env.ctrl_dt, scene_env=base))
+        compiled[name].append(owner)
+      inputs = base.scene_inputs(reference=owner[0])
+      run_scene = lambda p, a, k, run=owner[1], inputs=inputs: run(p, a, k, inputs)
       params = residual_evaluation.strong_types(fresh)
       for split, condition, randomization in mine:
         # the prior alone: residual scale 0, prior gain 1, policy scale 0
         args = (np.float32(0.0), np.float32(1.0), np.float32(0.0), randomization)
-        merged = evaluation.evaluate(evaluator, params, args, episodes, ev.batch)
+        merged = evaluation.evaluate(run_scene, params, args, episodes, ev.batch)
         bar.update(1)
         outs = [{k: v[d * per:(d + 1) * per] for k, v in merged.items()}
                 for d in range(len(ev.directions))]
@@ -158,7 +166,6 @@ def evaluate(cfg, priors: dict, workdir: str, progress: bool = True) -> list[dic
         tqdm.write(f"[tameso] {name} on {split} {r['condition']}: {r['successes']}/"
                    f"{r['episodes']} = {fmt_rate(r)}, {r['safety_stops']} over the force "
                    f"limit, {r['blowups']} blow-ups")
-    jax.clear_caches()   # XLA:CPU maps each executable; one scene's are not reused
   bar.close()
   return [done[_cell_key(name, split, c)] for split, c in conditions for name in priors
           if wanted(split, name)]

@@ -92,6 +92,7 @@ class ExploratoryInsertion(peg_insertion.PegInsertion):
   """Brax-compatible env: `reset(rng) -> State`, `step(state, action) -> State`."""
   default_config = staticmethod(default_config)
   validate_config = staticmethod(_validate)
+  SCENE_VALUE_FIELDS = ()   # its own step and shear state: not checked as program inputs
 
   def __init__(self, config: config_dict.ConfigDict | None = None):
     super().__init__(config)

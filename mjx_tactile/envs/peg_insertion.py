@@ -128,6 +128,12 @@ class PegInsertion(mjx_env.MjxEnv):
   """Brax-compatible env: `reset(rng) -> State`, `step(state, action) -> State`."""
   default_config = staticmethod(default_config)
   validate_config = staticmethod(_validate)   # subclasses with other fields replace both
+  # the peg's size reaches the programs through the model and the hole's inner radius
+  # (tests/test_scene_inputs.py: one program for 10, 15 and 25 mm pegs gives each scene's
+  # own result); the scene casts no rays and has no height field
+  SCENE_VALUE_FIELDS = ("scene.peg_size",)
+  TRACE_FREE_STATICS = ("mesh_vert", "mesh_normal", "mesh_face", "mesh_graph", "mesh_pos",
+                        "names", "_impl.geom_rbound_hfield")
 
   def __init__(self, config: config_dict.ConfigDict | None = None):
     self._config = config if config is not None else self.default_config()
@@ -157,6 +163,13 @@ class PegInsertion(mjx_env.MjxEnv):
     self._hole_inner_radius = (min(cfg.scene.peg_size, scene.hole_peg_size(cfg.scene)) / 2
                                + cfg.scene.clearance / 2)
     self._audio_len = int(round(0.5 / cfg.scene.timestep))
+
+  def _scene_arrays(self) -> dict:
+    return {"hole_inner_radius": np.float32(self._hole_inner_radius)}
+
+  def _bind_scene_arrays(self, arrays: dict) -> None:
+    if arrays:
+      self._hole_inner_radius = arrays["hole_inner_radius"]
 
   def _hole_contact_rows(self):
     """Each geom's role [G + 1] (1 hole, 2 peg, 0 other; the last entry is geom -1, an
@@ -206,7 +219,7 @@ class PegInsertion(mjx_env.MjxEnv):
     ctrl = jnp.asarray(self._home_ctrl).at[self._grasp_ctrl].set(grasp)
     m = self._mjx_model
     data = mjx.make_data(m).replace(
-        qpos=jnp.asarray(self._mj_model.qpos0).at[self._grasp_qpos].set(grasp),
+        qpos=m.qpos0.at[self._grasp_qpos].set(grasp),
         ctrl=ctrl, mocap_pos=hole_pos[None], mocap_quat=hole_quat[None])
     data = mjx.forward(m, data)
     info = {
@@ -329,7 +342,7 @@ class PegInsertion(mjx_env.MjxEnv):
 
   def _observation(self, data: mjx.Data, info: dict) -> dict:
     t = self._config.tactile
-    reading = self._sensors.read(data)
+    reading = self._sensors.read(data, self._mjx_model.geom_size)
     obs = {
         "tactile": tactile.penalty_forces(reading, t.normal_stiffness, t.shear_stiffness,
                                           t.friction),
