@@ -10,6 +10,7 @@
 #   [RETRIEVAL_TIMEOUT=s RETRIEVAL_ARGS="--config.x=y"] bash bench/device_runs.sh eval_retrieval
 #   bash bench/device_runs.sh vttb_speed
 #   bash bench/device_runs.sh knn
+#   bash bench/device_runs.sh scene_sharing
 #   bash bench/device_runs.sh sim_scaling
 #   [EXPLORATORY_ARGS="--config.studies=table1"] bash bench/device_runs.sh exploratory data|train|online
 #   [ACT_TASK=VelcroFastening ACT_VARIANTS=act,ours ACT_ARGS="--config.steps=20000"] bash bench/device_runs.sh act
@@ -81,6 +82,10 @@ case "$1" in
               cp $work/online.md $work/online.json "$OUT/" 2>/dev/null ;;
       *) echo "exploratory needs a stage: data, train or online"; exit 2 ;;
     esac ;;
+  scene_sharing)  # issue 58: one compiled evaluator for the 15, 20, 25 and 10 mm pegs
+                  # against one per peg, at the GPU evaluation's batch
+    timeout 400 python3 -m bench.scene_sharing --episodes 1000 --steps 100 2>&1 \
+      | grep -v Warning | tee "$OUT/scene_sharing.txt" ;;
   sim_profile)  # issue 2: the MJX step stage by stage at B = 16384 ($2: the start states,
                 # default both; 160 s with compiles per state on the 2-core CPU at B = 16)
     for start in ${2:-inserting grasped}; do

@@ -40,6 +40,17 @@ def _compiled(fn, *args) -> tuple[float, float, object]:
   return traced, time.perf_counter() - t, program
 
 
+def _seconds(program, *args, repeats: int = 3) -> float:
+  """Best wall seconds of one call of a compiled program (after one warm call)."""
+  jax.block_until_ready(program(*args))
+  best = float("inf")
+  for _ in range(repeats):
+    t = time.perf_counter()
+    jax.block_until_ready(program(*args))
+    best = min(best, time.perf_counter() - t)
+  return best
+
+
 def main(argv=None):
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--episodes", type=int, default=8)
@@ -60,13 +71,14 @@ def main(argv=None):
   print(f"device {_device()} | PegInsertion, pegs {sizes} mm, {args.episodes} episodes x "
         f"{args.steps} steps, ctrl_dt {args.ctrl_dt} s", flush=True)
 
-  baseline, own = [], []
+  baseline, own, own_run = [], [], []
   for size, env in zip(args.sizes, scenes):
     traced, compiled, program = _compiled(_episodes(env, args.steps), keys)
     baseline.append(traced + compiled)
     own.append(jax.device_get(program(keys)))
-    print(f"per scene, {1e3 * size:g} mm: trace {traced:.1f} s + compile {compiled:.1f} s",
-          flush=True)
+    own_run.append(_seconds(program, keys))
+    print(f"per scene, {1e3 * size:g} mm: trace {traced:.1f} s + compile {compiled:.1f} s, "
+          f"run {own_run[-1]:.2f} s", flush=True)
 
   def shared(inputs, keys):
     with reference.bound_to(inputs):
@@ -75,7 +87,10 @@ def main(argv=None):
   traced, compiled, program = _compiled(shared, inputs[0], keys)
   # a compiled program refuses arguments of another structure: no scene recompiled
   got = [jax.device_get(program(x, keys)) for x in inputs]
-  print(f"shared, every scene: trace {traced:.1f} s + compile {compiled:.1f} s", flush=True)
+  shared_run = [_seconds(program, x, keys) for x in inputs]
+  print(f"shared, every scene: trace {traced:.1f} s + compile {compiled:.1f} s, run "
+        f"{', '.join(f'{t:.2f}' for t in shared_run)} s (per scene's own: "
+        f"{', '.join(f'{t:.2f}' for t in own_run)} s)", flush=True)
   depth = max(float(np.max(np.abs(g["peak_insertion_depth"] - o["peak_insertion_depth"])))
               for g, o in zip(got, own))
   same = all(np.array_equal(g[k], o[k]) for g, o in zip(got, own)

@@ -196,9 +196,9 @@ def test_the_evaluator_takes_per_episode_runtime_values_over_the_shared_ones():
 
 
 def test_peg_sizes_share_one_evaluator_per_modality_which_records_for_the_video(monkeypatch):
-  """The 20, 25 and 10 mm groups get one evaluator (the cube peg its own), recording for
-  every scene it serves; only the first seen group keeps the video, and each scene's
-  inputs have the structure of the first one's."""
+  """The 20, 25 and 10 mm groups get one evaluator, recording for every scene it serves,
+  with each scene's inputs of the first one's structure; the cube peg, sharing with none,
+  its own with its scene as constants. Only the first seen group keeps the video."""
   import jax
   cfg = residual_config.get_config()
   cfg.evaluation.seen = ({"scene.peg_size": 0.02},)
@@ -219,8 +219,8 @@ def test_peg_sizes_share_one_evaluator_per_modality_which_records_for_the_video(
   assert [len(s.runs) for s in scenes] == [2, 1, 1, 1]   # 20 mm (seen, tilt), 25, 10, cube
   assert [s.evaluator for s in scenes] == ["evaluator 1"] * 3 + ["evaluator 2"]
   assert [s.records for s in scenes] == [2] * 4 and [s.record for s in scenes] == [2, 0, 0, 0]
-  assert made[0][1] is scenes[0].base and made[1][1] is scenes[3].base
+  assert made[0][1] is scenes[0].base and made[1][1] is None and scenes[3].inputs is None
   structure = jax.tree.structure(scenes[0].inputs)
-  assert [jax.tree.structure(s.inputs) == structure for s in scenes] == [True] * 3 + [False]
+  assert [jax.tree.structure(s.inputs) == structure for s in scenes[:3]] == [True] * 3
   assert [float(s.inputs["hole_inner_radius"]) for s in scenes[:3]] == pytest.approx(
       [0.0105, 0.013, 0.0055])

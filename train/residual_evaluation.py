@@ -195,10 +195,10 @@ class SceneEvaluator:
   base: object          # its PegInsertion
   fresh: object         # freshly initialised params (the prior's, and the signature's)
   record: int           # episodes whose trajectories are kept for the video
-  # make_evaluator's jitted run with `scene_env` (or `precompiled` of it), shared by every
-  # scene of the modality whose base shares programs with the first one's
+  # make_evaluator's jitted run (or `precompiled` of it); with `scene_env`, shared by
+  # every scene of the modality whose base shares programs with the first one's
   evaluator: object
-  inputs: dict          # this scene's input to it (scene_inputs)
+  inputs: dict | None   # this scene's input to it (scene_inputs); None where not shared
   records: int          # episodes that evaluator records (for every scene it serves)
 
   def run(self, params, args, keys):
@@ -239,20 +239,36 @@ def scene_evaluators(cfg, variants: list[str], priors: dict) -> list[SceneEvalua
   # a modality's evaluator records wherever one of its scenes keeps the video, so that
   # every scene of it can share that evaluator (one compile for every peg size)
   records = {m: max(r for _, modality, _, _, r in planned if modality == m) for m in modalities}
+  owners = [None] * len(planned)
+  for modality in modalities:
+    mine = [i for i, plan in enumerate(planned) if plan[1] == modality]
+    for i, owner in zip(mine, program_owners([planned[i][3] for i in mine])):
+      owners[i] = mine[owner]
   scenes = []
-  for runs, modality, env, base, record in planned:
+  for i, (runs, modality, env, base, record) in enumerate(planned):
     net, fresh = ppo.init_params(cfg.ppo, env, cfg.seed)
-    owner = next((s for s in scenes if s.modality == modality
-                  and s.base.shares_programs_with(base)), None)
-    if owner is None:
+    # a scene that shares with none is compiled with its scene as constants: an input
+    # would only slow its runs
+    shared = owners.count(owners[i]) > 1
+    if owners[i] == i:
       evaluator = make_evaluator(env, net, cfg.env.episode_length, cfg.env.ctrl_dt,
-                                 records[modality], scene_env=base)
-      inputs = base.scene_inputs()
+                                 records[modality], scene_env=base if shared else None)
     else:
-      evaluator, inputs = owner.evaluator, base.scene_inputs(reference=owner.base)
+      evaluator = scenes[owners[i]].evaluator
+    inputs = base.scene_inputs(reference=planned[owners[i]][3]) if shared else None
     scenes.append(SceneEvaluator(runs, modality, env, base, fresh, record, evaluator, inputs,
                                  records[modality]))
   return scenes
+
+
+def program_owners(bases: list) -> list[int]:
+  """For each base env, the index of the first one whose programs it can share (its own
+  where it shares with no earlier one)."""
+  owners = []
+  for i, base in enumerate(bases):
+    owners.append(next((j for j in dict.fromkeys(owners)
+                        if bases[j].shares_programs_with(base)), i))
+  return owners
 
 
 def evaluation_keys(cfg) -> jax.Array:

@@ -126,11 +126,15 @@ def evaluate(cfg, priors: dict, workdir: str, progress: bool = True) -> list[dic
       for d in range(len(ev.directions))]),
       "randomization": {"hole_offset_direction": np.repeat(
           np.asarray(ev.directions, np.float32), per)}}
-  # per encoder, (base env, evaluator) of each compile so far: a scene that shares
-  # programs with one of their bases (another peg size) runs on its evaluator
-  compiled = {name: [] for name in priors}
-  for group in evaluation.scene_groups(conditions, RUNTIME_RANDOMIZATION):
-    base = envs.make("PegInsertion", **residual_evaluation.env_overrides(cfg, group[0][1]))
+  groups = evaluation.scene_groups(conditions, RUNTIME_RANDOMIZATION)
+  bases = [envs.make("PegInsertion", **residual_evaluation.env_overrides(cfg, group[0][1]))
+           for group in groups]
+  # a scene that shares programs with another (a peg size) runs on its owner's evaluator,
+  # one compile per encoder; a scene that shares with none keeps its scene as constants
+  owners = residual_evaluation.program_owners(bases)
+  evaluators = {}
+  for g, (group, base) in enumerate(zip(groups, bases)):
+    shared = owners.count(owners[g]) > 1
     runs = [(split, condition,
              residual_evaluation.runtime_values(residual_evaluation.env_overrides(cfg, condition)))
             for split, condition in group]
@@ -141,13 +145,13 @@ def evaluate(cfg, priors: dict, workdir: str, progress: bool = True) -> list[dic
         continue
       env = task.env_for_variant(base, cfg.task, task.Variant("residual", "task", "T"), prior)
       net, fresh = ppo.init_params(cfg.ppo, env, cfg.seed)
-      owner = next(((b, e) for b, e in compiled[name] if b.shares_programs_with(base)), None)
-      if owner is None:
-        owner = (base, residual_evaluation.make_evaluator(
-            env, net, cfg.env.episode_length, cfg.env.ctrl_dt, scene_env=base))
-        compiled[name].append(owner)
-      inputs = base.scene_inputs(reference=owner[0])
-      run_scene = lambda p, a, k, run=owner[1], inputs=inputs: run(p, a, k, inputs)
+      if (name, owners[g]) not in evaluators:
+        evaluators[name, owners[g]] = residual_evaluation.make_evaluator(
+            env, net, cfg.env.episode_length, cfg.env.ctrl_dt,
+            scene_env=base if shared else None)
+      inputs = base.scene_inputs(reference=bases[owners[g]]) if shared else None
+      run_scene = lambda p, a, k, run=evaluators[name, owners[g]], inputs=inputs: run(
+          p, a, k, inputs)
       params = residual_evaluation.strong_types(fresh)
       for split, condition, randomization in mine:
         # the prior alone: residual scale 0, prior gain 1, policy scale 0
