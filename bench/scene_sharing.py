@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mjx_tactile
+from bench.ppo_compile import trace_and_compile
 from bench.sim import _device
 from mjx_tactile import evaluation
 
@@ -28,16 +29,6 @@ def _episodes(env, steps: int):
                                     lambda params, obs: PRESS, steps, env.config.ctrl_dt,
                                     peak=("insertion_depth",), flags=("blowup",), jit=False)
   return lambda keys: inner(None, None, keys)
-
-
-def _compiled(fn, *args) -> tuple[float, float, object]:
-  """(trace seconds, compile seconds, compiled program) of jit(fn) at `args`."""
-  t = time.perf_counter()
-  lowered = jax.jit(fn).lower(*args)
-  traced = time.perf_counter() - t
-  t = time.perf_counter()
-  program = lowered.compile()
-  return traced, time.perf_counter() - t, program
 
 
 def _seconds(program, *args, repeats: int = 3) -> float:
@@ -73,7 +64,7 @@ def main(argv=None):
 
   baseline, own, own_run = [], [], []
   for size, env in zip(args.sizes, scenes):
-    traced, compiled, program = _compiled(_episodes(env, args.steps), keys)
+    traced, compiled, program = trace_and_compile(_episodes(env, args.steps), keys)
     baseline.append(traced + compiled)
     own.append(jax.device_get(program(keys)))
     own_run.append(_seconds(program, keys))
@@ -84,7 +75,7 @@ def main(argv=None):
     with reference.bound_to(inputs):
       return _episodes(reference, args.steps)(keys)
   inputs = [env.scene_inputs(reference=reference) for env in scenes]
-  traced, compiled, program = _compiled(shared, inputs[0], keys)
+  traced, compiled, program = trace_and_compile(shared, inputs[0], keys)
   # a compiled program refuses arguments of another structure: no scene recompiled
   got = [jax.device_get(program(x, keys)) for x in inputs]
   shared_run = [_seconds(program, x, keys) for x in inputs]
