@@ -106,12 +106,15 @@ def train_variant(config: config_dict.ConfigDict, name: str, workdir: str,
                          progress=progress, started=t0)
     state = out.state
     if evaluator and target not in evaluations:
+      t_eval = time.perf_counter()
       evaluations[target] = act_report.evaluate(evaluator, state.params, env, config, workdir)
+      t_eval = time.perf_counter() - t_eval
       act_report.write_evaluations(run, evaluations)
       run.log_tensorboard(target, {f"eval/{k}": v["rate"] for k, v in evaluations[target].items()
                                    if isinstance(v, dict)})
       print(f"[act] {name} step {target}: " + act_report.format_summary(evaluations[target],
-                                                                       env.SUBTASKS))
+                                                                       env.SUBTASKS)
+            + f" ({t_eval:.0f} s)")
   metrics = {"variant": name, "step": int(state.step), "val_loss": out.val_loss,
              "best_step": out.best_step, "evaluation": evaluations.get(config.steps),
              "seconds": time.perf_counter() - t0, "train_seconds": out.train_seconds,
