@@ -239,12 +239,18 @@ def _runs(indices: list[int], batch: int):
 
 def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int, seed: int,
              overrides: dict, expert_overrides: dict, progress: bool = True,
-             replay: bool = False, mode: str = "new", demonstrator: str = "scripted") -> dict:
+             replay: bool = False, mode: str = "new", demonstrator: str = "scripted",
+             programs: list | None = None) -> dict:
   """Record `episodes` expert demonstrations into `out`; returns the summary of the whole
   dataset. `mode`: 'new' (`out` absent or empty), 'overwrite', 'append' (`episodes` more,
   same settings) or 'resume' (make the missing episodes of `out`'s plan). With `replay`,
   also replays them open loop on the robot embodiment (the embodiment gap). `demonstrator`:
-  "scripted" or, for PegInsertion, "teleoperation" (experts/teleoperation)."""
+  "scripted" or, for PegInsertion, "teleoperation" (experts/teleoperation).
+
+  `programs`, a list shared by several calls (for a source whose make_run takes
+  `scene_env`): a call whose env, expert config, length and batch match an entry's runs
+  that entry's compiled rollout on its own scene (`MjxEnv.scene_inputs`), compiling
+  nothing; a call that compiles appends its own."""
   if mode not in MODES:
     raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
   source = sources.get(env_name, demonstrator)
@@ -280,21 +286,33 @@ def generate(env_name: str, episodes: int, body_name: str, out: str, batch: int,
     print(f"[demos] {plan['episodes'] - len(missing)} of {plan['episodes']} episodes in {out} "
           f"kept; making {len(missing)}", file=sys.stderr)
   steps = env.config.episode_length
-  run = source.make_run(env, cfg, steps)
+  signature = (cfg.to_dict(), steps, batch)
+  owner = next(((ref, program) for ref, sig, program in programs or ()
+                if sig == signature and ref.shares_programs_with(env)), None)
+  if owner is not None:
+    run, inputs = None, env.scene_inputs(reference=owner[0])
+  elif programs is not None:
+    run, inputs = source.make_run(env, cfg, steps, scene_env=env), env.scene_inputs()
+  else:
+    run, inputs = source.make_run(env, cfg, steps), None
   config = {"env": env.config.to_dict(), "expert": cfg.to_dict(), "embodiment": body.name,
             "demonstrator": demonstrator}
   t0 = time.perf_counter()
   bar = tqdm(total=len(missing), desc=f"demos ({body.name})", unit="ep", disable=not progress)
   try:   # closed on Ctrl-C too, so that the interruption's line comes last
-    compiled, seconds_in = None, {"compile": 0.0, "rollout": 0.0, "write": 0.0}
+    compiled = None if owner is None else owner[1]
+    seconds_in = {"compile": 0.0, "rollout": 0.0, "write": 0.0}
     for first, count in _runs(missing, batch):
       keys = expert.episode_keys(seed, first, batch)   # fixed batch: one compile
       t = time.perf_counter()
+      args = (keys,) if inputs is None else (keys, inputs)
       if compiled is None:
-        compiled = run.lower(keys).compile()
+        compiled = run.lower(*args).compile()
         seconds_in["compile"] = time.perf_counter() - t
+        if programs is not None:
+          programs.append((env, signature, compiled))
         t = time.perf_counter()
-      demo = jax.device_get(compiled(keys))
+      demo = jax.device_get(compiled(*args))
       seconds_in["rollout"] += time.perf_counter() - t
       t = time.perf_counter()
       recorded = source.record(demo, env, body, first, seed, config)

@@ -39,7 +39,8 @@ def synthetic_rollouts(monkeypatch, motions=("press_tilt",)) -> None:
   from synthetic rollouts instead of compiling the env (about a minute per motion on 2
   cores): arrays of the real rollout's shapes (`jax.eval_shape` of it), every episode a
   full sample whose forces carry its (dY, dZ) offset. Other motions roll out in the env;
-  recording, writing and loading stay the real ones."""
+  recording, writing and loading stay the real ones. Returns the list of the synthetic
+  runs made (each with its `scene_env` and `compiles`), filled as they are."""
   import dataclasses
 
   import jax
@@ -48,21 +49,24 @@ def synthetic_rollouts(monkeypatch, motions=("press_tilt",)) -> None:
   from mjx_tactile.experts import exploratory
 
   real = sources.SOURCES["ExploratoryInsertion"]
+  made = []   # every synthetic run made, in order
 
   class Run:
-    def __init__(self, env, cfg, steps):
+    def __init__(self, env, cfg, steps, scene_env=None):
       self.shapes = jax.eval_shape(exploratory.make_run(env, cfg, steps),
                                    exploratory.episode_keys(0, 0, 1))
-      self.cfg, self.steps = cfg, steps
+      self.cfg, self.steps, self.scene_env = cfg, steps, scene_env
+      made.append(self)
 
-    def lower(self, keys):
-      del keys
+    def lower(self, keys, scene=None):
+      del keys, scene
       return self
 
     def compile(self):
+      self.compiles = getattr(self, "compiles", 0) + 1
       return self.rollout
 
-    def rollout(self, keys):
+    def rollout(self, keys, scene=None):
       batch = keys.shape[0]
       rng = np.random.default_rng(np.asarray(jax.random.key_data(keys)).ravel())
       shaped = lambda s: rng.normal(0.0, 0.01, (s.shape[0], batch, *s.shape[2:])).astype(s.dtype)
@@ -79,7 +83,9 @@ def synthetic_rollouts(monkeypatch, motions=("press_tilt",)) -> None:
           slipped=np.zeros(batch, bool), success=np.ones(batch, bool), label=label,
           direction=rng.integers(0, 36, batch).astype(np.int32), hole_pos=np.zeros((batch, 3)))
 
-  def make_run(env, cfg, steps):
-    return Run(env, cfg, steps) if cfg.motion in motions else real.make_run(env, cfg, steps)
+  def make_run(env, cfg, steps, **kwargs):
+    return (Run(env, cfg, steps, **kwargs) if cfg.motion in motions
+            else real.make_run(env, cfg, steps, **kwargs))
   monkeypatch.setitem(sources.SOURCES, "ExploratoryInsertion",
                       dataclasses.replace(real, make_run=make_run))
+  return made

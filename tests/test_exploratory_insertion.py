@@ -188,3 +188,24 @@ def test_object_groups_name_each_size_and_mass_and_build_their_scenes(monkeypatc
     exploration.object_groups(["cube"], sizes=(0.1,))
   with pytest.raises(ValueError, match="density factors must be in"):
     exploration.object_groups(["cube"], density_factors=(50,))
+
+
+@pytest.mark.slow   # traces the rollout's shapes twice (~10 s each)
+def test_sizes_of_a_shape_share_one_compiled_rollout_and_a_lone_object_keeps_its_own(
+    tmp_path, monkeypatch):
+  """exploration.generate: the 20 and 25 mm cylinders share one compiled rollout (made
+  with the scene as its input, compiled once), the two cubes another; a shape at one size
+  is compiled with its scene as constants. Every object's dataset is written."""
+  from tests import exploratory_fixtures as fx
+  made = fx.synthetic_rollouts(monkeypatch)
+  expert = {"sample_steps": 24, "press_max_steps": 8, "tilt_steps": 16}
+  exploration.generate(str(tmp_path / "d"), 2, ("press_tilt",), ("cylinder", "cube"), 2, 0,
+                       {}, expert, progress=False, sizes=(0.02, 0.025))
+  assert [r.scene_env.config.scene.peg_shape for r in made] == ["cylinder", "cube"]
+  assert [r.scene_env.config.scene.peg_size for r in made] == [0.02, 0.02]
+  assert [r.compiles for r in made] == [1, 1]
+  for name in ("cylinder_20mm", "cylinder_25mm", "cube_20mm", "cube_25mm"):
+    assert demos.dataset_state(str(tmp_path / "d" / "press_tilt" / name)) == "complete"
+  exploration.generate(str(tmp_path / "e"), 2, ("press_tilt",), ("cube",), 2, 0, {}, expert,
+                       progress=False, sizes=(0.025,))
+  assert made[-1].scene_env is None and len(made) == 3

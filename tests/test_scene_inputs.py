@@ -34,8 +34,11 @@ def test_what_may_share_a_program_and_why_not(env, small):
   explore = mjx_tactile.make("ExploratoryInsertion")
   assert small.program_differences(explore) == [
       "class PegInsertion against ExploratoryInsertion"]
-  assert explore.program_differences(explore) == [
-      "ExploratoryInsertion names no SCENE_VALUE_FIELDS"]
+  heavier = mjx_tactile.make("ExploratoryInsertion", **{"scene.peg_size": 0.025,
+                                                         "scene.shaft_density": 3 * 7800.0})
+  assert explore.shares_programs_with(heavier)   # the generator's sizes and masses
+  wipe = mjx_tactile.make("ContourWipe")
+  assert wipe.program_differences(wipe) == ["ContourWipe names no SCENE_VALUE_FIELDS"]
   # the structure: without the reference's trace-free statics the 20 mm inputs differ
   assert (jax.tree.structure(env.scene_inputs())
           != jax.tree.structure(small.scene_inputs()))

@@ -18,7 +18,7 @@ from ml_collections import config_dict
 from tqdm import tqdm
 
 from mjx_tactile import envs, evaluation
-from mjx_tactile.envs import peg_insertion
+from mjx_tactile.envs import mjx_env, peg_insertion
 from mjx_tactile.envs.peg_insertion import RUNTIME_RANDOMIZATION
 from tasks import residual_insertion as task
 from train import ppo, residual_report
@@ -242,7 +242,7 @@ def scene_evaluators(cfg, variants: list[str], priors: dict) -> list[SceneEvalua
   owners = [None] * len(planned)
   for modality in modalities:
     mine = [i for i, plan in enumerate(planned) if plan[1] == modality]
-    for i, owner in zip(mine, program_owners([planned[i][3] for i in mine])):
+    for i, owner in zip(mine, mjx_env.program_owners([planned[i][3] for i in mine])):
       owners[i] = mine[owner]
   scenes = []
   for i, (runs, modality, env, base, record) in enumerate(planned):
@@ -260,15 +260,6 @@ def scene_evaluators(cfg, variants: list[str], priors: dict) -> list[SceneEvalua
                                  records[modality]))
   return scenes
 
-
-def program_owners(bases: list) -> list[int]:
-  """For each base env, the index of the first one whose programs it can share (its own
-  where it shares with no earlier one)."""
-  owners = []
-  for i, base in enumerate(bases):
-    owners.append(next((j for j in dict.fromkeys(owners)
-                        if bases[j].shares_programs_with(base)), i))
-  return owners
 
 
 def evaluation_keys(cfg) -> jax.Array:

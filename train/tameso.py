@@ -30,6 +30,7 @@ from tqdm import tqdm
 from configs import tameso as tameso_config
 from core import files
 from mjx_tactile import envs, evaluation
+from mjx_tactile.envs import mjx_env
 from mjx_tactile.envs.peg_insertion import RUNTIME_RANDOMIZATION
 from tasks import residual_insertion as task
 from train import peg_memory, ppo, residual_evaluation, run_directory, user_errors
@@ -131,7 +132,7 @@ def evaluate(cfg, priors: dict, workdir: str, progress: bool = True) -> list[dic
            for group in groups]
   # a scene that shares programs with another (a peg size) runs on its owner's evaluator,
   # one compile per encoder; a scene that shares with none keeps its scene as constants
-  owners = residual_evaluation.program_owners(bases)
+  owners = mjx_env.program_owners(bases)
   evaluators = {}
   for g, (group, base) in enumerate(zip(groups, bases)):
     shared = owners.count(owners[g]) > 1

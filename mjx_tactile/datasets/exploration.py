@@ -5,7 +5,8 @@
 
 records `episodes` trials per shape and motion through `mjx_tactile.demos` (the seed's
 ~2000: 4 shapes x ~500) into `<out>/<motion>/<shape>/` (`--sizes`, `--density-factors`:
-each shape also at other sizes and masses, `<shape>_<size>mm_x<factor>/`), each an ordinary dataset
+each shape also at other sizes and masses, `<shape>_<size>mm_x<factor>/`, one compile per
+shape and motion), each an ordinary dataset
 directory (manifest, `--validate`, `--lerobot` all work on it). `load_samples(<out>/<motion>)`
 gathers every shape's samples: the `sample_steps` steps from the collision on, minus the
 baseline before the insertion, scaled to [-1, 1] by the sensor range
@@ -22,6 +23,7 @@ import numpy as np
 from mjx_tactile import demos, envs
 from mjx_tactile.datasets import episodes as episode_files
 from mjx_tactile.datasets import manifest
+from mjx_tactile.envs import mjx_env
 from mjx_tactile.experts import exploratory
 from mjx_tactile.scenes import peg_insertion as scene
 
@@ -88,7 +90,7 @@ def object_groups(shapes, sizes=(), density_factors=()) -> list[tuple[str, dict]
   """(directory name, scene overrides) of every training object: each shape at each size
   (m; none: the scene's) and shaft density factor (none: the scene's density), named
   `<shape>`, `<shape>_<size>mm`, `<shape>_x<factor>` or `<shape>_<size>mm_x<factor>`.
-  Each is its own compile (the geometry is baked into the program)."""
+  Each shape is its own compile; its sizes and masses share it (`generate`)."""
   for name in shapes:
     if name not in scene.PEG_SHAPES:
       raise ValueError(f"shape {name!r} is not one of {scene.PEG_SHAPES}")
@@ -128,13 +130,20 @@ def generate(out: str, episodes: int, motions, shapes, batch: int, seed: int,
     motion_cfg = envs.apply_overrides(exploratory.default_config(), expert_overrides)
     ctrl_dt = overrides.get("ctrl_dt", envs.get_default_config(SCENE).ctrl_dt)
     overrides = {**overrides, "episode_length": exploratory.steps_needed(motion_cfg, ctrl_dt)}
+  # objects that differ only in size or mass share one compiled rollout per motion (the
+  # scene is its input); an object that shares with none keeps its scene as constants
+  owners = mjx_env.program_owners([envs.make(SCENE, **{**overrides, **scene_overrides})
+                                   for _, scene_overrides in groups])
   summaries = {}
   for motion in motions:
+    programs = {}
     for i, (name, scene_overrides) in enumerate(groups):
       target = os.path.join(out, motion, name)
+      shared = owners.count(owners[i]) > 1
       summaries[f"{motion}/{name}"] = demos.generate(
           SCENE, episodes, None, target, batch, seed + i, {**overrides, **scene_overrides},
-          {**expert_overrides, "motion": motion}, progress=progress, mode=mode)
+          {**expert_overrides, "motion": motion}, progress=progress, mode=mode,
+          programs=programs.setdefault(owners[i], []) if shared else None)
   return summaries
 
 

@@ -92,7 +92,9 @@ class ExploratoryInsertion(peg_insertion.PegInsertion):
   """Brax-compatible env: `reset(rng) -> State`, `step(state, action) -> State`."""
   default_config = staticmethod(default_config)
   validate_config = staticmethod(_validate)
-  SCENE_VALUE_FIELDS = ()   # its own step and shear state: not checked as program inputs
+  # the object's size and mass reach its programs through the model and the hole radius
+  # (the shear state is per episode; the pads read geom sizes from the model)
+  SCENE_VALUE_FIELDS = ("scene.peg_size", "scene.shaft_density")
 
   def __init__(self, config: config_dict.ConfigDict | None = None):
     super().__init__(config)
@@ -133,7 +135,8 @@ class ExploratoryInsertion(peg_insertion.PegInsertion):
     def substep(carry, _):
       data, shear = carry
       data = mjx.step(self._mjx_model, data)
-      shear = tactile.elastic_shear(shear, self._sensors.read(data), cfg.scene.timestep,
+      reading = self._sensors.read(data, self._mjx_model.geom_size)
+      shear = tactile.elastic_shear(shear, reading, cfg.scene.timestep,
                                     t.normal_stiffness, t.shear_stiffness, t.friction)
       return (data, shear), None
 

@@ -148,6 +148,16 @@ class MjxEnv(Env):
     return tree_where(blowup, clean, data)
 
 
+def program_owners(envs: list) -> list[int]:
+  """For each env, the index of the first one whose programs it can share (its own where
+  it shares with no earlier one)."""
+  owners = []
+  for i, env in enumerate(envs):
+    owners.append(next((j for j in dict.fromkeys(owners) if envs[j].shares_programs_with(env)),
+                       i))
+  return owners
+
+
 def _static_differences(a, b, ignored: tuple[str, ...], path: str = "") -> list[str]:
   """Dotted names of the non-array (static) fields where mjx.Models `a` and `b` differ,
   apart from `ignored`."""

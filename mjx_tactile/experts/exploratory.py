@@ -214,8 +214,11 @@ def lever_arm(env: Env) -> float:
   return scene.GRIPPER_BELOW_HAND + scene.peg_tip_offset(env.config.scene)
 
 
-def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int):
-  """A jitted `keys [B] -> Demonstrations` running the motion in B envs for `steps` steps."""
+def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int, scene_env: Env | None = None):
+  """A jitted `(keys [B], scene) -> Demonstrations` running the motion in B envs for `steps`
+  steps. With `scene_env` (`env` itself), `scene` is the scene of any env that shares
+  programs with it (`scene_inputs(reference=env)`: another object size or mass) and one
+  compile serves them all; without it `scene` is None (or left out)."""
   validate(cfg)
   need = steps_needed(cfg, env.config.ctrl_dt)
   if steps < need:
@@ -239,7 +242,7 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int):
         (motion.collision_step >= 0) & (motion.step >= end))
     return (tree_where(finished, state, stepped), motion, finished), record
 
-  def run(keys):
+  def episodes(keys):
     first = jax.vmap(env.reset)(keys)
     (_, motion, _), (obs, action, phase) = scan_batch(start, body, first, steps)
     collided = motion.collision_step >= 0
@@ -252,6 +255,12 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int):
         baseline_step=jnp.full_like(length, cfg.settle_steps - 1), slipped=motion.slipped,
         success=full & ~motion.slipped, label=first.info["label"],
         direction=first.info["direction"], hole_pos=first.info["hole_pos"])
+
+  def run(keys, scene=None):
+    if scene_env is None:
+      return episodes(keys)
+    with scene_env.bound_to(scene):
+      return episodes(keys)
 
   return jax.jit(run)
 
