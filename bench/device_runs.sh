@@ -13,6 +13,9 @@
 #   bash bench/device_runs.sh scene_sharing
 #   bash bench/device_runs.sh sim_scaling
 #   [EXPLORATORY_ARGS="--config.studies=table1"] bash bench/device_runs.sh exploratory data|train|online
+#     (data: EXPLORATORY_DATA_ARGS="--sizes 0.01 0.02 0.025 --density-factors 1 5 --episodes 100" adds
+#     sizes and masses, one compile per shape and motion; give it its own EXPLORATORY_DATA
+#     and EXPLORATORY_WORK directories)
 #   [ACT_TASK=VelcroFastening ACT_VARIANTS=act,ours ACT_ARGS="--config.steps=20000"] bash bench/device_runs.sh act
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
 # Before it, install the carried wheels; carry .gl too for the video (NOTES.md, Tooling).
@@ -64,10 +67,10 @@ case "$1" in
               # and motion), train (Tables I, II and Fig. 6, configs/exploratory.py:gpu plus
               # EXPLORATORY_ARGS), online (Table III, 200 episodes per object)
     export MJX_TACTILE_JAX_CACHE=$PWD/runs/jax_cache
-    data=runs/gpu_exploratory_data; work=runs/gpu_exploratory
+    data=${EXPLORATORY_DATA:-runs/gpu_exploratory_data}; work=${EXPLORATORY_WORK:-runs/gpu_exploratory}
     case "$2" in
       data)   timeout ${EXPLORATORY_TIMEOUT:-560} python3 -m mjx_tactile.datasets.exploration \
-                --out $data --episodes 500 --batch 500 --resume 2>&1 \
+                --out $data --episodes 500 --batch 500 --resume $EXPLORATORY_DATA_ARGS 2>&1 \
                 | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v -E "Warning|^$" \
                 | tee "$OUT/exploratory_data.log" | tail -30 ;;
       train)  timeout ${EXPLORATORY_TIMEOUT:-560} python3 -m train.exploratory \
