@@ -197,11 +197,13 @@ def attempt_steps(env, expert_cfg: config_dict.ConfigDict, cfg: config_dict.Conf
 
 
 def make_online(env, expert_cfg: config_dict.ConfigDict, cfg: config_dict.ConfigDict,
-                predict: Predictor):
-  """A jitted `run(keys [B], params, gain []) -> OnlineEpisodes`: B online episodes of
-  ExploratoryInsertion `env`, the motion `expert_cfg` (experts.exploratory.default_config
-  fields), the controller `cfg` (default_config) and `predict(params, x, offset)`. `gain`
-  is traced: one compile serves every gain (check it with check_gain)."""
+                predict: Predictor, scene_env=None):
+  """A jitted `run(keys [B], params, gain [], scene=None) -> OnlineEpisodes`: B online
+  episodes of ExploratoryInsertion `env`, the motion `expert_cfg`
+  (experts.exploratory.default_config fields), the controller `cfg` (default_config) and
+  `predict(params, x, offset)`. `gain` is traced: one compile serves every gain (check it
+  with check_gain). With `scene_env` (`env` itself), `scene` is the scene of any object
+  that shares programs with it (`scene_inputs(reference=env)`), one compile for all."""
   exploratory.validate(expert_cfg)
   validate(cfg)
   check_reach(env.config, expert_cfg)
@@ -269,7 +271,7 @@ def make_online(env, expert_cfg: config_dict.ConfigDict, cfg: config_dict.Config
         lambda c: (c[0] + 1, batched_step(c[1], c[0], start_xy, xy)), (0, a))
     return a
 
-  def run(keys, params, gain):
+  def episodes(keys, params, gain):
     states = jax.vmap(env.reset)(keys)
     label = states.info["label"]
     b = keys.shape[0]
@@ -310,6 +312,12 @@ def make_online(env, expert_cfg: config_dict.ConfigDict, cfg: config_dict.Config
     batch_major = {k: jnp.swapaxes(v, 0, 1) for k, v in record.items()}
     return OnlineEpisodes(success=success, attempts=attempts, final_error=error,
                           hole_pos=states.info["hole_pos"], **batch_major)
+
+  def run(keys, params, gain, scene=None):
+    if scene_env is None:
+      return episodes(keys, params, gain)
+    with scene_env.bound_to(scene):
+      return episodes(keys, params, gain)
 
   return jax.jit(run)
 

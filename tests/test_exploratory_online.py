@@ -253,3 +253,32 @@ def test_the_model_run_of_lowest_validation_mse_predicts_averaging_checkpoints(m
     job.model_predictor(config, run_dir, (2, 20, 4, 6, 6))
   with pytest.raises(FileNotFoundError, match="no run 'conv3d_ts-press' in"):
     job.select_run(str(workdir), "conv3d_ts-press")
+
+
+def test_objects_that_share_programs_share_one_compiled_loop(tmp_path, monkeypatch):
+  """The thin and the tapered pen (10 and 14 mm cylinders) share one loop, with each
+  object's own scene as its input; the heavy bottle (its shaft's frame flag differs:
+  mjx.Model geom_sameframe) and the soft box (a cube) keep their own, with constants."""
+  config = tiny_config(str(tmp_path), predictor="oracle")
+  config.objects = "thin_pen,tapered_pen,heavy_bottle,soft_box"
+  made, scenes = [], []
+
+  def make_online(env, expert_cfg, cfg, predict, scene_env=None):
+    made.append((env.config.scene.peg_size, scene_env is env))
+
+    def loop(keys, params, gain, scene=None):
+      scenes.append(None if scene is None else float(scene["hole_inner_radius"]))
+      b, a = keys.shape[0], config.controller.max_attempts
+      return online.OnlineEpisodes(
+          success=np.ones(b, bool), attempts=np.ones(b, np.int32), final_error=np.zeros(b),
+          offset=np.zeros((b, a, 2)), tip_offset=np.zeros((b, a, 2)),
+          hand_xy=np.zeros((b, a, 2)), prediction=np.zeros((b, a, 2)),
+          sampled=np.ones((b, a), bool), slipped=np.zeros((b, a), bool),
+          blowup=np.zeros((b, a), bool), hole_pos=np.zeros((b, 3)))
+    return loop
+  monkeypatch.setattr(job.online, "make_online", make_online)
+  job.evaluate(config)
+  assert made == [(0.010, True), (0.025, False), (0.018, False)]
+  # the hole's inner radius: half the object's size and half the 1.5 mm clearance
+  assert scenes[:2] == pytest.approx([0.005 + 0.00075, 0.007 + 0.00075])
+  assert scenes[2:] == [None, None]

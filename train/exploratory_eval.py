@@ -29,6 +29,7 @@ from ml_collections import config_dict, config_flags
 import mjx_tactile
 from core import dotted, files
 from mjx_tactile import compilation_cache, envs
+from mjx_tactile.envs import mjx_env
 from mjx_tactile.experts import exploratory
 from tasks import exploratory_estimation as estimation
 from tasks import exploratory_online as online
@@ -245,18 +246,28 @@ def evaluate(config: config_dict.ConfigDict, compiled: dict | None = None) -> st
   run_dir = select_run(config.workdir, config.run) if config.predictor == "model" else None
   compiled = {} if compiled is None else compiled
   summaries, episodes, model = {}, [], None
-  for name in names:
-    key = loop_key(config, name, run_dir)
+  # objects that differ only in size, taper or mass share one compiled loop (the scene is
+  # its input); an object that shares with none keeps its scene as constants
+  object_envs = [object_env(config, name) for name in names]
+  owners = mjx_env.program_owners(object_envs)
+  for i, name in enumerate(names):
+    shared = owners.count(owners[i]) > 1
+    env = object_envs[owners[i]]
+    key = loop_key(config, names[owners[i]], run_dir) + (" shared" if shared else "")
     if key not in compiled:
-      env = object_env(config, name)
       if run_dir and model is None:   # every object's clips have the pads' shape
         h, w = env.tactile_sensors.grid_shapes[0]
         model = model_predictor(config, run_dir, (config.batch_size, expert.sample_steps, h,
                                                   w, 3 * len(env.tactile_sensors.names)))
       compiled[key] = online.make_online(env, expert, config.controller,
-                                         model or online.affine_predictor)
+                                         model or online.affine_predictor,
+                                         scene_env=env if shared else None)
+    loop = compiled[key]
+    if shared:
+      scene = object_envs[i].scene_inputs(reference=env)
+      loop = lambda k, p, g, loop=loop, scene=scene: loop(k, p, g, scene)
     t = time.perf_counter()
-    out = run_object(config, compiled[key])
+    out = run_object(config, loop)
     summaries[name] = online.summarise(online.OnlineEpisodes(**out))
     episodes.append(out)
     s = summaries[name]

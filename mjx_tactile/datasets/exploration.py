@@ -5,8 +5,8 @@
 
 records `episodes` trials per shape and motion through `mjx_tactile.demos` (the seed's
 ~2000: 4 shapes x ~500) into `<out>/<motion>/<shape>/` (`--sizes`, `--density-factors`:
-each shape also at other sizes and masses, `<shape>_<size>mm_x<factor>/`, one compile per
-shape and motion), each an ordinary dataset
+each shape also at other sizes and masses, `<shape>_<size>mm_x<factor>/`, which share
+compiles where their models' structure allows), each an ordinary dataset
 directory (manifest, `--validate`, `--lerobot` all work on it). `load_samples(<out>/<motion>)`
 gathers every shape's samples: the `sample_steps` steps from the collision on, minus the
 baseline before the insertion, scaled to [-1, 1] by the sensor range
@@ -90,7 +90,8 @@ def object_groups(shapes, sizes=(), density_factors=()) -> list[tuple[str, dict]
   """(directory name, scene overrides) of every training object: each shape at each size
   (m; none: the scene's) and shaft density factor (none: the scene's density), named
   `<shape>`, `<shape>_<size>mm`, `<shape>_x<factor>` or `<shape>_<size>mm_x<factor>`.
-  Each shape is its own compile; its sizes and masses share it (`generate`)."""
+  Each shape is its own compile; its sizes and masses share one where their models have
+  the same structure (`generate`)."""
   for name in shapes:
     if name not in scene.PEG_SHAPES:
       raise ValueError(f"shape {name!r} is not one of {scene.PEG_SHAPES}")

@@ -92,9 +92,9 @@ class ExploratoryInsertion(peg_insertion.PegInsertion):
   """Brax-compatible env: `reset(rng) -> State`, `step(state, action) -> State`."""
   default_config = staticmethod(default_config)
   validate_config = staticmethod(_validate)
-  # the object's size and mass reach its programs through the model and the hole radius
-  # (the shear state is per episode; the pads read geom sizes from the model)
-  SCENE_VALUE_FIELDS = ("scene.peg_size", "scene.shaft_density")
+  # the object's size, taper and mass reach its programs through the model and the hole
+  # radius (the shear state is per episode; the pads read geom sizes from the model)
+  SCENE_VALUE_FIELDS = ("scene.peg_size", "scene.peg_taper", "scene.shaft_density")
 
   def __init__(self, config: config_dict.ConfigDict | None = None):
     super().__init__(config)
