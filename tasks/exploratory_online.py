@@ -47,6 +47,7 @@ from flax import struct
 from ml_collections import config_dict
 
 from core.trees import tree_where
+from mjx_tactile.envs import mjx_env
 from mjx_tactile.evaluation import wilson_interval
 from mjx_tactile.experts import exploratory
 
@@ -314,10 +315,7 @@ def make_online(env, expert_cfg: config_dict.ConfigDict, cfg: config_dict.Config
                           hole_pos=states.info["hole_pos"], **batch_major)
 
   def run(keys, params, gain, scene=None):
-    if scene_env is None:
-      return episodes(keys, params, gain)
-    with scene_env.bound_to(scene):
-      return episodes(keys, params, gain)
+    return mjx_env.run_on_scene(scene_env, scene, episodes, keys, params, gain)
 
   return jax.jit(run)
 

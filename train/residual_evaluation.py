@@ -161,11 +161,7 @@ def make_evaluator(env, net, episode_length: int, ctrl_dt: float, record: int = 
 
   @jax.jit
   def run(params, args, keys, scene=None):
-    if scene_env is None:
-      out = inner((params, args[2]), args, keys)
-    else:
-      with scene_env.bound_to(scene):
-        out = inner((params, args[2]), args, keys)
+    out = mjx_env.run_on_scene(scene_env, scene, inner, (params, args[2]), args, keys)
     if not record:
       return out
     out, ((qpos, _, _), (_, mocap_pos, mocap_quat)) = out

@@ -148,6 +148,16 @@ class MjxEnv(Env):
     return tree_where(blowup, clean, data)
 
 
+def run_on_scene(scene_env: MjxEnv | None, scene, fn, *args):
+  """`fn(*args)`, traced with `scene_env` bound to `scene` (its scene_inputs' structure)
+  where `scene_env` is given; without it `scene` is ignored and the env's own scene is
+  baked in."""
+  if scene_env is None:
+    return fn(*args)
+  with scene_env.bound_to(scene):
+    return fn(*args)
+
+
 def program_owners(envs: list) -> list[int]:
   """For each env, the index of the first one whose programs it can share (its own where
   it shares with no earlier one)."""

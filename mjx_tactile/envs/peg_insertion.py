@@ -168,8 +168,7 @@ class PegInsertion(mjx_env.MjxEnv):
     return {"hole_inner_radius": np.float32(self._hole_inner_radius)}
 
   def _bind_scene_arrays(self, arrays: dict) -> None:
-    if arrays:
-      self._hole_inner_radius = arrays["hole_inner_radius"]
+    self._hole_inner_radius = arrays["hole_inner_radius"]
 
   def _hole_contact_rows(self):
     """Each geom's role [G + 1] (1 hole, 2 peg, 0 other; the last entry is geom -1, an

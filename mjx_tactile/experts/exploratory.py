@@ -25,6 +25,7 @@ from flax import struct
 from ml_collections import config_dict
 
 from core.trees import scan_batch, tree_where
+from mjx_tactile.envs import mjx_env
 from mjx_tactile.scenes import peg_insertion as scene
 
 
@@ -257,10 +258,7 @@ def make_run(env: Env, cfg: config_dict.ConfigDict, steps: int, scene_env: Env |
         direction=first.info["direction"], hole_pos=first.info["hole_pos"])
 
   def run(keys, scene=None):
-    if scene_env is None:
-      return episodes(keys)
-    with scene_env.bound_to(scene):
-      return episodes(keys)
+    return mjx_env.run_on_scene(scene_env, scene, episodes, keys)
 
   return jax.jit(run)
 
