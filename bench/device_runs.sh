@@ -14,7 +14,7 @@
 #   bash bench/device_runs.sh sim_scaling
 #   [EXPLORATORY_ARGS="--config.studies=table1"] bash bench/device_runs.sh exploratory data|train|online
 #     (data: EXPLORATORY_DATA_ARGS="--sizes 0.01 0.02 0.025 --density-factors 1 5 --episodes 100" adds
-#     sizes and masses, 9 compiles per motion for these; give it its own EXPLORATORY_DATA
+#     sizes and masses, 4 compiles per motion (one per shape); give it its own EXPLORATORY_DATA
 #     and EXPLORATORY_WORK directories)
 #   [ACT_TASK=VelcroFastening ACT_VARIANTS=act,ours ACT_ARGS="--config.steps=20000"] bash bench/device_runs.sh act
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.

@@ -256,9 +256,9 @@ def test_the_model_run_of_lowest_validation_mse_predicts_averaging_checkpoints(m
 
 
 def test_objects_that_share_programs_share_one_compiled_loop(tmp_path, monkeypatch):
-  """The thin and the tapered pen (10 and 14 mm cylinders) share one loop, with each
-  object's own scene as its input; the heavy bottle (its shaft's frame flag differs:
-  mjx.Model geom_sameframe) and the soft box (a cube) keep their own, with constants."""
+  """The thin pen, the tapered pen and the heavy bottle (10, 14 and 25 mm cylinders, the
+  bottle 5x as dense) share one loop, with each object's own scene as its input; the soft
+  box (a cube) keeps its own, with constants."""
   config = tiny_config(str(tmp_path), predictor="oracle")
   config.objects = "thin_pen,tapered_pen,heavy_bottle,soft_box"
   made, scenes = [], []
@@ -278,7 +278,7 @@ def test_objects_that_share_programs_share_one_compiled_loop(tmp_path, monkeypat
     return loop
   monkeypatch.setattr(job.online, "make_online", make_online)
   job.evaluate(config)
-  assert made == [(0.010, True), (0.025, False), (0.018, False)]
+  assert made == [(0.010, True), (0.018, False)]
   # the hole's inner radius: half the object's size and half the 1.5 mm clearance
-  assert scenes[:2] == pytest.approx([0.005 + 0.00075, 0.007 + 0.00075])
-  assert scenes[2:] == [None, None]
+  assert scenes[:3] == pytest.approx([0.005 + 0.00075, 0.007 + 0.00075, 0.0125 + 0.00075])
+  assert scenes[3:] == [None]

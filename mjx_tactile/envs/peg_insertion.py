@@ -130,10 +130,14 @@ class PegInsertion(mjx_env.MjxEnv):
   validate_config = staticmethod(_validate)   # subclasses with other fields replace both
   # the peg's size reaches the programs through the model and the hole's inner radius
   # (tests/test_scene_inputs.py: one program for 10, 15 and 25 mm pegs gives each scene's
-  # own result); the scene casts no rays and has no height field
+  # own result); the scene casts no rays and has no height field. The `*_sameframe` flags
+  # say whether a frame coincides with its body's inertial frame, so they follow the mass
+  # distribution (a 10 mm cube's pads against a 20 mm one's), as does `mesh_quat` (a
+  # hexagonal prism's principal axes); mujoco-mjx 3.17.0 stores these but never reads them
   SCENE_VALUE_FIELDS = ("scene.peg_size",)
   TRACE_FREE_STATICS = ("mesh_vert", "mesh_normal", "mesh_face", "mesh_graph", "mesh_pos",
-                        "names", "_impl.geom_rbound_hfield")
+                        "mesh_quat", "names", "_impl.geom_rbound_hfield", "body_sameframe",
+                        "geom_sameframe", "site_sameframe")
 
   def __init__(self, config: config_dict.ConfigDict | None = None):
     self._config = config if config is not None else self.default_config()
