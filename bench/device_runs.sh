@@ -245,6 +245,7 @@ PY
       --config.tameso.demos.dir=runs/gpu_tameso_demos --config.progress=False $RETRIEVAL_ARGS 2>&1 \
       | grep --line-buffered -v -E "^I[0-9]{4}|Warning|^$" | tee "$OUT/eval_retrieval.log" | tail -40
     cp runs/gpu_eval_retrieval/report.md runs/gpu_eval_retrieval/results.json \
-      runs/gpu_eval_retrieval/*.png "$OUT/eval_retrieval/" 2>/dev/null ;;
+      runs/gpu_eval_retrieval/*.png "$OUT/eval_retrieval/" 2>/dev/null
+    cp -r runs/gpu_eval_retrieval/variants "$OUT/eval_retrieval/" 2>/dev/null ;;
   *) echo "usage: $0 first|sim|sim_profile|demos|retrieval|residual|ppo|residual_rest|residual_rest2|residual_rest15|residual_variant NAME|vttb|vttb_speed|tameso|eval_retrieval|knn"; exit 2 ;;
 esac

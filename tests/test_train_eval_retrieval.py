@@ -321,7 +321,7 @@ def _config(datasets, workdir, variants):
   return cfg
 
 
-def test_end_to_end_writes_report_results_and_plots(datasets, tmp_path):
+def test_end_to_end_writes_report_results_and_plots(datasets, tmp_path, monkeypatch):
   cfg = _config(datasets, tmp_path, "naive,no_masking,full,window_5,pose_only,tactile_audio")
   job.evaluate(cfg)
   for name in ("report.md", "results.json", "config.json"):
@@ -359,6 +359,46 @@ def test_end_to_end_writes_report_results_and_plots(datasets, tmp_path):
       "Table 1 MSE", report.SEED_TABLE1,
       {m: e[f"tactile_audio/{m}"]["mse_mean"] for m in evaluation.MODES})
   assert expected in written and saved["verdicts"]["table1"] == expected
+  assert "unfinished" not in saved and "Unfinished" not in written
+  # a rerun reuses every stored TaMeSo-bot variant: no training, no retrieval
+  def refuse(*args, **kwargs):
+    raise AssertionError("a stored variant was computed again")
+  monkeypatch.setattr(evaluation.masked_job, "train_and_evaluate", refuse)
+  monkeypatch.setattr(evaluation.retrieval_eval, "nearest_action", refuse)
+  cfg.variants = "naive,no_masking,full,window_5"
+  again = job.evaluate(cfg)
+  assert again["tameso"]["variants"] == v
+
+
+def test_a_cut_run_leaves_its_finished_variants_and_a_changed_memory_recomputes(
+    datasets, tmp_path, monkeypatch):
+  cfg = _config(datasets, tmp_path, "naive,full")
+  def cut(*args, **kwargs):
+    raise KeyboardInterrupt
+  monkeypatch.setattr(evaluation.masked_job, "train_and_evaluate", cut)
+  with pytest.raises(KeyboardInterrupt):
+    job.evaluate(cfg)
+  written = json.load(open(tmp_path / "results.json"))
+  assert list(written["tameso"]["variants"]) == ["naive"]
+  assert written["unfinished"].startswith("not yet run: full")
+  assert "**Unfinished run**: not yet run: full" in open(tmp_path / "report.md").read()
+  stored = json.load(open(tmp_path / "variants" / "tameso_naive.json"))
+  assert stored["result"] == written["tameso"]["variants"]["naive"]
+  # the key follows the data: one changed value in one episode is another memory
+  files = manifest.check_dataset(datasets[0])
+  arrays = [ep.read_episode(f)[0] for f in files]
+  key = evaluation.variant_key(cfg, "naive", evaluation.data_fingerprint(arrays), files[:4],
+                               files[4:])
+  arrays[2]["action"] = arrays[2]["action"].copy()
+  arrays[2]["action"][3, 1] += 1e-6
+  assert evaluation.variant_key(cfg, "naive", evaluation.data_fingerprint(arrays), files[:4],
+                                files[4:]) != key
+  assert evaluation.stored_variant(cfg, "naive", {**stored["key"], "window": 7}) is None
+  assert evaluation.stored_variant(cfg, "naive", stored["key"])[0] == stored["result"]
+  # a trained variant's key holds its encoder's settings
+  cfg.tameso.model.layers = 2
+  assert (evaluation.variant_key(cfg, "full", "x", files[:4], files[4:])["encoder"]["model"]
+          ["layers"] == 2)
 
 
 def test_bad_input_errors_name_the_field(datasets, tmp_path):

@@ -16,7 +16,10 @@ are in `train.retrieval_evaluation`, the report in `train.retrieval_report`.
 
 `config.workdir` receives config.json, results.json, report.md and CDF plots; every
 trained encoder has its own run directory under `encoders/`, so a rerun resumes or skips
-it. The "w/o masking" variant is an autoencoder: every token visible, every token
+it, and every finished TaMeSo-bot variant its result under `variants/`, which a rerun on
+the same data and settings reuses. report.md and results.json are rewritten after each
+TaMeSo-bot variant, marked unfinished until the run ends, so a cut run leaves what it did.
+The "w/o masking" variant is an autoencoder: every token visible, every token
 reconstructed (`train.masked_encoder` with `objective="autoencoder"`); a mask ratio of 0
 would reconstruct nothing and leave the loss at 0.
 """
@@ -46,20 +49,36 @@ def evaluate(config: config_dict.ConfigDict) -> dict:
                    default=list)
   timings = {}
   results = {"device": f"{jax.devices()[0].platform} ({os.cpu_count()} cores)", "stages": timings}
-  errors = {}
+
+  def write(tameso: dict | None, unfinished: str | None) -> dict:
+    """report.md and results.json of what has finished; `unfinished` says what has not."""
+    out = dict(results, seconds=time.perf_counter() - t0)
+    if unfinished:
+      out["unfinished"] = unfinished
+    errors = {}
+    if tameso is not None:
+      out["tameso"] = {k: v for k, v in tameso.items() if k != "errors"}
+      errors = tameso["errors"]
+    report = retrieval_report.build_report(out)
+    if not unfinished and any(n in errors for n in ("naive", "no_masking", "full")):
+      out["plots"] = [os.path.basename(p)
+                      for p in retrieval_report.plot_cdfs(errors, config.workdir)]
+    files.write_text(os.path.join(config.workdir, "report.md"), report)
+    files.write_json(os.path.join(config.workdir, "results.json"), out, indent=2)
+    return out
+
+  tameso = None
   if tameso_names:
-    results["tameso"] = retrieval_evaluation.evaluate_tameso(config, tameso_names, timings)
-    errors = results["tameso"].pop("errors")
+    def progress(so_far):
+      left = [n for n in tameso_names if n not in so_far["variants"]] + mimictouch_names
+      if left:
+        write(so_far, f"not yet run: {', '.join(left)} (rerun the same command to go on)")
+    tameso = retrieval_evaluation.evaluate_tameso(config, tameso_names, timings,
+                                                  on_variant=progress)
   if mimictouch_names:
     results["mimictouch"] = retrieval_evaluation.evaluate_mimictouch(config, mimictouch_names,
                                                                      timings)
-  results["seconds"] = time.perf_counter() - t0
-  report = retrieval_report.build_report(results)
-  if any(n in errors for n in ("naive", "no_masking", "full")):
-    results["plots"] = [os.path.basename(p)
-                        for p in retrieval_report.plot_cdfs(errors, config.workdir)]
-  files.write_text(os.path.join(config.workdir, "report.md"), report)
-  files.write_json(os.path.join(config.workdir, "results.json"), results, indent=2)
+  results = write(tameso, None)
   print(f"[eval_retrieval] wrote {config.workdir}/report.md and results.json "
         f"({results['seconds']:.0f} s in all)")
   for sentence in results["verdicts"].values():

@@ -6,9 +6,13 @@ the error of the retrieved action is split into delta position (mm) and delta ro
 (deg). MimicTouch (seed 000, Tables 1-2): VINN (k = 5) over BYOL tactile, BYOL-A audio
 and pose features, per-input normalised, rolled out along unseen sequences in three
 modes; MSE of normalised actions. Every trained encoder has its own run directory under
-`<workdir>/encoders/`, so a rerun resumes or skips it.
+`<workdir>/encoders/`, so a rerun resumes or skips it, and every finished TaMeSo-bot
+variant its result under `<workdir>/variants/`, which a rerun on the same data and
+settings reuses instead of retrieving again.
 """
 
+import hashlib
+import json
 import os
 from typing import NamedTuple
 
@@ -19,6 +23,7 @@ from ml_collections import config_dict
 
 from configs import byol_tactile as byol_config_file
 from configs import masked_encoder as masked_config_file
+from core import files as atomic_files
 from mjx_tactile.datasets import episodes as episode_files
 from mjx_tactile.datasets import manifest
 from mjx_tactile.datasets import windows as window_files
@@ -192,8 +197,71 @@ def _summary(errors) -> dict[str, float]:
   return {k: float(v) for k, v in retrieval_eval.error_summary(errors).items()}
 
 
-def evaluate_tameso(config, names: list[str], timings: dict) -> dict:
-  """Seed 001 Tables 5-7: per variant, errors of k = 1 retrieval for every query step."""
+# -- TaMeSo-bot: stored variant results -------------------------------------------------
+
+VARIANT_RESULTS = "variants"   # <workdir>/variants/tameso_<name>.json (+ .npz: the errors)
+
+
+def data_fingerprint(episodes: list[dict]) -> str:
+  """sha1 over every array of `episodes` (name, dtype, shape and bytes, names sorted): a
+  stored result is reused only on the data it was computed from."""
+  digest = hashlib.sha1()
+  for episode in episodes:
+    for name in sorted(episode):
+      a = np.ascontiguousarray(episode[name])
+      digest.update(f"{name}|{a.dtype}|{a.shape}|".encode())
+      digest.update(a.tobytes())
+  return digest.hexdigest()
+
+
+def variant_key(config, name: str, fingerprint: str, database_files: list[str],
+                query_files: list[str]) -> dict:
+  """What a TaMeSo-bot variant's result depends on, as plain JSON: the data, the split, the
+  window and padding, and (for a trained one) the encoder's config but its paths."""
+  variant = TAMESO_VARIANTS[name]
+  key = {"data": fingerprint, "database": [os.path.basename(f) for f in database_files],
+         "queries": [os.path.basename(f) for f in query_files],
+         "window": tameso_window(config, name), "pad": config.tameso.pad, "kind": variant.kind}
+  if variant.kind != "naive":
+    encoder = encoder_config(config, name).to_dict()
+    for path_field in ("workdir", "data_dir"):
+      encoder.pop(path_field, None)
+    key["encoder"] = encoder
+  return json.loads(json.dumps(key, default=list))
+
+
+def _variant_paths(config, name: str) -> tuple[str, str]:
+  base = os.path.join(config.workdir, VARIANT_RESULTS, f"tameso_{name}")
+  return base + ".json", base + ".npz"
+
+
+def stored_variant(config, name: str, key: dict):
+  """(result, (position errors, rotation errors)) stored for `name` under `key`, or None
+  when there is none or it was computed on other data or settings."""
+  json_path, npz_path = _variant_paths(config, name)
+  if not (os.path.exists(json_path) and os.path.exists(npz_path)):
+    return None
+  stored = atomic_files.read_json(json_path)
+  if stored.get("key") != key:
+    return None
+  with np.load(npz_path) as errors:
+    return stored["result"], (errors["position"], errors["rotation"])
+
+
+def store_variant(config, name: str, key: dict, result: dict, errors) -> None:
+  """Writes `name`'s result and errors atomically, the errors first: a result file always
+  has its errors beside it."""
+  json_path, npz_path = _variant_paths(config, name)
+  with atomic_files.atomic_path(npz_path) as tmp:
+    with open(tmp, "wb") as f:
+      np.savez(f, position=np.asarray(errors[0]), rotation=np.asarray(errors[1]))
+  atomic_files.write_json(json_path, {"key": key, "result": result}, indent=2)
+
+
+def evaluate_tameso(config, names: list[str], timings: dict, on_variant=None) -> dict:
+  """Seed 001 Tables 5-7: per variant, errors of k = 1 retrieval for every query step.
+  A variant stored under `<workdir>/variants/` for the same data and settings is reused;
+  `on_variant(out)`, if given, is called after each variant with the results so far."""
   t = config.tameso
   files, arrays, attrs, described = _demonstrations(config, "tameso")
   _check_tameso_data(config, names, files, arrays)
@@ -220,10 +288,22 @@ def evaluate_tameso(config, names: list[str], timings: dict) -> dict:
                                                                   q_pairs).items()}
   print("[eval_retrieval] references without retrieval: " + ", ".join(
       f"{ref} {v['position_mm']['rmse']:.3f} mm" for ref, v in out["references"].items()))
+  fingerprint = data_fingerprint(database + queries)
   for name in names:
     variant = TAMESO_VARIANTS[name]
     h = tameso_window(config, name)
     cfg = encoder_config(config, name)
+    key = variant_key(config, name, fingerprint, database_files, query_files)
+    stored = stored_variant(config, name, key)
+    if stored is not None:
+      out["variants"][name], out["errors"][name] = stored
+      print(f"[eval_retrieval] tameso/{name}: kept the result in "
+            f"{_variant_paths(config, name)[0]}, computed on the same data and settings "
+            "(delete it to compute it again)")
+      _print_variant(name, out["variants"][name])
+      if on_variant:
+        on_variant(out)
+      continue
     what = {"naive": f"naive concatenation of H = {h} windows (no training)",
             "autoencoder": f"train the unmasked autoencoder (H = {h}) into {cfg.workdir}, "
                            "then retrieve",
@@ -256,11 +336,17 @@ def evaluate_tameso(config, names: list[str], timings: dict) -> dict:
           "database_steps": int(len(db_index)), "training": training,
           "position_mm": _summary(position), "rotation_deg": _summary(rotation)}
       out["errors"][name] = (np.asarray(position), np.asarray(rotation))
-      p = out["variants"][name]["position_mm"]
-      r = out["variants"][name]["rotation_deg"]
-      print(f"[eval_retrieval]   {name}: position RMSE {p['rmse']:.3f} mm, p50 {p['p50']:.3f}, "
-            f"p95 {p['p95']:.3f}; rotation RMSE {r['rmse']:.4f} deg")
+      store_variant(config, name, key, out["variants"][name], out["errors"][name])
+      _print_variant(name, out["variants"][name])
+    if on_variant:
+      on_variant(out)
   return out
+
+
+def _print_variant(name: str, result: dict) -> None:
+  p, r = result["position_mm"], result["rotation_deg"]
+  print(f"[eval_retrieval]   {name}: position RMSE {p['rmse']:.3f} mm (std {p['std']:.3f}), "
+        f"p50 {p['p50']:.3f}, p95 {p['p95']:.3f}; rotation RMSE {r['rmse']:.4f} deg")
 
 
 # -- MimicTouch -------------------------------------------------------------------------

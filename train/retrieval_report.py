@@ -131,6 +131,9 @@ def build_report(results: dict) -> str:
            f"Run on {results['device']} in {results['seconds']:.0f} s. Simulation numbers come "
            "from this run; seed numbers are copied from the papers (seed 001 Tables 5-7, seed 000 "
            "Tables 1-2). Lower is better everywhere.", ""]
+  if results.get("unfinished"):
+    lines += [f"**Unfinished run**: {results['unfinished']}. The tables hold the variants that "
+              "finished.", ""]
   verdicts = results.setdefault("verdicts", {})
   t = results.get("tameso")
   if t:
