@@ -13,9 +13,10 @@
 #   bash bench/device_runs.sh scene_sharing
 #   bash bench/device_runs.sh sim_scaling
 #   [EXPLORATORY_ARGS="--config.studies=table1"] bash bench/device_runs.sh exploratory data|train|online
-#     (data: EXPLORATORY_DATA_ARGS="--sizes 0.01 0.02 0.025 --density-factors 1 5 --episodes 100" adds
-#     sizes and masses, 4 compiles per motion (one per shape); give it its own EXPLORATORY_DATA
-#     and EXPLORATORY_WORK directories)
+#     (data: EXPLORATORY_DATA_ARGS="--sizes 0.008 0.016 0.028 --density-factors 1 8 --episodes 100" adds
+#     sizes and masses around the unseen objects' without equalling any (the online stage
+#     refuses an object the model trained on), 4 compiles per motion (one per shape);
+#     give it its own EXPLORATORY_DATA and EXPLORATORY_WORK directories)
 #   [ACT_TASK=VelcroFastening ACT_VARIANTS=act,ours ACT_ARGS="--config.steps=20000"] bash bench/device_runs.sh act
 # Output goes to $OUT (the device machine's return folder) or /tmp/device_out.
 # Before it, install the carried wheels; carry .gl too for the video (NOTES.md, Tooling).

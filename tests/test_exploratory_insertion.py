@@ -193,21 +193,22 @@ def test_object_groups_name_each_size_and_mass_and_build_their_scenes(monkeypatc
 @pytest.mark.slow   # traces the rollout's shapes twice (~10 s each)
 def test_sizes_of_a_shape_share_one_compiled_rollout_and_a_lone_object_keeps_its_own(
     tmp_path, monkeypatch):
-  """exploration.generate: the 10 and 25 mm cylinders share one compiled rollout (made
+  """exploration.generate: the 8 and 25 mm cylinders share one compiled rollout (made
   with the scene as its input, compiled once), the two cubes another, the two hexagonal
-  prisms a third (across these sizes MuJoCo's `*_sameframe` flags and the prism's
-  `mesh_quat` differ, statics that mjx never reads); a shape at one size is compiled with
-  its scene as constants. Every object's dataset is written."""
+  prisms a third (across these sizes MuJoCo's `*_sameframe` flags, the prism's
+  `mesh_quat` and the name addresses differ, statics that mjx never reads or reads with
+  `names`); a shape at one size is compiled with its scene as constants. Every object's
+  dataset is written."""
   from tests import exploratory_fixtures as fx
   made = fx.synthetic_rollouts(monkeypatch)
   expert = {"sample_steps": 24, "press_max_steps": 8, "tilt_steps": 16}
   shapes = ("cylinder", "cube", "hexagonal")
   exploration.generate(str(tmp_path / "d"), 2, ("press_tilt",), shapes, 2, 0,
-                       {}, expert, progress=False, sizes=(0.01, 0.025))
+                       {}, expert, progress=False, sizes=(0.008, 0.025))
   assert [r.scene_env.config.scene.peg_shape for r in made] == list(shapes)
-  assert [r.scene_env.config.scene.peg_size for r in made] == [0.01] * 3
+  assert [r.scene_env.config.scene.peg_size for r in made] == [0.008] * 3
   assert [r.compiles for r in made] == [1, 1, 1]
-  for name in [f"{shape}_{mm}mm" for shape in shapes for mm in (10, 25)]:
+  for name in [f"{shape}_{mm}mm" for shape in shapes for mm in (8, 25)]:
     assert demos.dataset_state(str(tmp_path / "d" / "press_tilt" / name)) == "complete"
   exploration.generate(str(tmp_path / "e"), 2, ("press_tilt",), ("cube",), 2, 0, {}, expert,
                        progress=False, sizes=(0.025,))

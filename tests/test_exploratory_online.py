@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from configs import exploratory_eval as eval_config
+from mjx_tactile.datasets import manifest
 from mjx_tactile.experts import exploratory
 from tasks import exploratory_estimation as estimation
 from tasks import exploratory_online as online
@@ -282,3 +283,32 @@ def test_objects_that_share_programs_share_one_compiled_loop(tmp_path, monkeypat
   # the hole's inner radius: half the object's size and half the 1.5 mm clearance
   assert scenes[:3] == pytest.approx([0.005 + 0.00075, 0.007 + 0.00075, 0.0125 + 0.00075])
   assert scenes[3:] == [None]
+
+
+def test_an_object_the_model_trained_on_is_refused_as_not_unseen(tmp_path):
+  """Table III's objects must be unseen: the check reads the training datasets' generation
+  plans (the sizes and masses of mjx_tactile.datasets.exploration)."""
+  run_dir, data = tmp_path / "run", tmp_path / "data" / "press_tilt"
+  run_dir.mkdir()
+  (run_dir / "config.json").write_text(json.dumps(
+      {"data_dir": str(tmp_path / "data"), "motion": "press_tilt"}))
+  config = tiny_config()
+  config.objects = "thin_pen,tapered_pen,heavy_bottle"
+  names = job.object_names(config)
+  assert "not on this machine" in job.check_unseen(config, names, str(run_dir))
+  for name, overrides in (
+      ("cylinder_10mm", {"scene.peg_shape": "cylinder", "scene.peg_size": 0.01}),
+      ("cylinder_25mm_x3", {"scene.peg_shape": "cylinder", "scene.peg_size": 0.025,
+                            "scene.shaft_density": 3 * 7800.0})):
+    (data / name).mkdir(parents=True)
+    manifest.write_plan(str(data / name), {"overrides": overrides})
+  # the thin pen is a plain 10 mm cylinder: seen
+  with pytest.raises(ValueError, match=r"object thin_pen \(peg_shape=cylinder, peg_size=0.01, "
+                                       r".*\) is in the model's training data \(.*cylinder_10mm\)"):
+    job.check_unseen(config, names, str(run_dir))
+  # the tapered pen (taper 0.7) and the 5x bottle are not among them
+  sentence = job.check_unseen(config, ["tapered_pen", "heavy_bottle"], str(run_dir))
+  assert sentence == ("None of the 2 training objects (cylinder_10mm, cylinder_25mm_x3) is an "
+                      "evaluated object.")
+  (data / "by_hand").mkdir()
+  assert "by_hand in" in job.check_unseen(config, ["tapered_pen"], str(run_dir))

@@ -13,6 +13,8 @@ batches of `batch_size`); writes `workdir/online.json` (the config, the model ru
 object's summary), `online.md` (the table) and `online_episodes.npz` (per-episode
 success, attempts, final error, per-attempt offsets and predictions). The sanity predictors
 (oracle, zero) write `online_<predictor>.*` instead: they are checks, not results.
+An object equal to one in the model's training data (the generation plans of its
+data_dir/<motion>, `OBJECT_FIELDS`) is refused: Table III's objects are unseen.
 """
 
 import dataclasses
@@ -29,6 +31,7 @@ from ml_collections import config_dict, config_flags
 import mjx_tactile
 from core import dotted, files
 from mjx_tactile import compilation_cache, envs
+from mjx_tactile.datasets import manifest
 from mjx_tactile.envs import mjx_env
 from mjx_tactile.experts import exploratory
 from tasks import exploratory_estimation as estimation
@@ -120,6 +123,64 @@ def select_run(workdir: str, run: str) -> str:
   return os.path.join(workdir, min(found)[1])
 
 
+# the scene fields that make an object: an evaluated object equal in all of them to one
+# the model trained on is not unseen
+OBJECT_FIELDS = ("peg_shape", "peg_size", "peg_taper", "shaft_density", "shaft_solref_timeconst")
+
+
+def object_fields(scene: config_dict.ConfigDict) -> dict:
+  return {field: scene[field] for field in OBJECT_FIELDS}
+
+
+def _same_object(a: dict, b: dict) -> bool:
+  return all(a[f] == b[f] if isinstance(a[f], str) else bool(np.isclose(a[f], b[f], rtol=1e-9))
+             for f in OBJECT_FIELDS)
+
+
+def training_objects(run_dir: str) -> tuple[dict[str, dict], str | None]:
+  """(dataset directory -> object_fields, for every object in the training data of run
+  `run_dir`: its config's data_dir/<motion>; None, or a sentence saying why some or all
+  of them could not be read)."""
+  run_config = files.read_json(os.path.join(run_dir, "config.json"))
+  directory = os.path.join(run_config["data_dir"], run_config["motion"])
+  if not os.path.isdir(directory):
+    return {}, (f"the model's training data ({directory}) is not on this machine, so whether "
+                "an object was in it was not checked")
+  found, unreadable = {}, []
+  for entry in sorted(os.listdir(directory)):
+    path = os.path.join(directory, entry)
+    if not os.path.isdir(path):
+      continue
+    plan = manifest.read_plan(path)
+    if not plan or "overrides" not in plan:
+      unreadable.append(entry)
+      continue
+    scene = envs.apply_overrides(envs.get_default_config("ExploratoryInsertion"),
+                                 plan["overrides"]).scene
+    found[path] = object_fields(scene)
+  note = (f"{', '.join(unreadable)} in {directory} have no generation plan, so whether an "
+          "object was among them was not checked") if unreadable else None
+  return found, note
+
+
+def check_unseen(config: config_dict.ConfigDict, names: list[str], run_dir: str) -> str:
+  """Refuses an object of `names` that run `run_dir` trained on (Table III's objects are
+  unseen); returns the sentence the report states about it."""
+  seen, note = training_objects(run_dir)
+  for name in names:
+    fields = object_fields(object_env_config(config, name).scene)
+    for path, trained in seen.items():
+      if _same_object(fields, trained):
+        raise ValueError(
+            f"object {name} ({', '.join(f'{k}={v}' for k, v in fields.items())}) is in the "
+            f"model's training data ({path}): Table III's objects must be unseen; train "
+            "without it, or evaluate another object")
+  checked = (f"None of the {len(seen)} training objects "
+             f"({', '.join(sorted(os.path.basename(p) for p in seen))}) is an evaluated object."
+             if seen else "")
+  return " ".join(part for part in (checked, f"Note: {note}." if note else "") if part)
+
+
 def predictor_params(predictor: str):
   """The traced params of `predictor`: the affine ones of oracle and zero; none for a model
   (its checkpoints are inside its function)."""
@@ -197,6 +258,8 @@ def report_markdown(result: dict) -> str:
   else:
     lines += [f"Model run: `{result['run']}` (checkpoints {config['checkpoints']}, averaged).",
               ""]
+    if result.get("unseen"):
+      lines += [result["unseen"], ""]
   lines += [f"{config['episodes']} episodes per object, up to "
             f"{config['controller']['max_attempts']} attempts, gain "
             f"{config['controller']['gain']}; {result['device']}, {result['seconds']:.0f} s.",
@@ -244,6 +307,7 @@ def evaluate(config: config_dict.ConfigDict, compiled: dict | None = None) -> st
   for name in names:
     online.check_reach(object_env_config(config, name), expert)
   run_dir = select_run(config.workdir, config.run) if config.predictor == "model" else None
+  unseen = check_unseen(config, names, run_dir) if run_dir else ""
   compiled = {} if compiled is None else compiled
   summaries, episodes, model = {}, [], None
   # objects that differ only in size, taper or mass share one compiled loop (the scene is
@@ -275,7 +339,7 @@ def evaluate(config: config_dict.ConfigDict, compiled: dict | None = None) -> st
           f"success ({time.perf_counter() - t:.0f} s)")
   result = {"predictor": config.predictor, "run": run_dir, "config": config.to_dict(),
             "objects": summaries, "total": pooled(episodes),
-            "seed_table_iii": SEED_TABLE_III, "target": TARGET,
+            "seed_table_iii": SEED_TABLE_III, "target": TARGET, "unseen": unseen,
             "device": str(jax.devices()[0]), "seconds": time.perf_counter() - t0}
   stem = "online" if config.predictor == "model" else f"online_{config.predictor}"
   base = os.path.join(config.workdir, stem)

@@ -9,6 +9,8 @@ tactile proxy; `ft` [6] wrist force/torque; `ee_pose` and `gripper_pose` [7] (po
 `audio` [frames, 64] log-mel of the last 0.5 s of hole-base contact force, when enabled.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -133,11 +135,15 @@ class PegInsertion(mjx_env.MjxEnv):
   # own result); the scene casts no rays and has no height field. The `*_sameframe` flags
   # say whether a frame coincides with its body's inertial frame, so they follow the mass
   # distribution (a 10 mm cube's pads against a 20 mm one's), as does `mesh_quat` (a
-  # hexagonal prism's principal axes); mujoco-mjx 3.17.0 stores these but never reads them
+  # hexagonal prism's principal axes); mujoco-mjx 3.17.0 stores these but never reads them.
+  # The name addresses move with the mesh names' lengths (shaft_8mm, shaft_16mm); they
+  # travel with `names`, so a lookup reads the reference's names at the reference's offsets
   SCENE_VALUE_FIELDS = ("scene.peg_size",)
   TRACE_FREE_STATICS = ("mesh_vert", "mesh_normal", "mesh_face", "mesh_graph", "mesh_pos",
                         "mesh_quat", "names", "_impl.geom_rbound_hfield", "body_sameframe",
-                        "geom_sameframe", "site_sameframe")
+                        "geom_sameframe", "site_sameframe") + tuple(
+                            f.name for f in dataclasses.fields(mjx.Model)
+                            if f.name.startswith("name_") and f.name.endswith("adr"))
 
   def __init__(self, config: config_dict.ConfigDict | None = None):
     self._config = config if config is not None else self.default_config()
