@@ -334,18 +334,22 @@ def mean_interval(values: np.ndarray, confidence: float = 0.95) -> tuple[float, 
 
 def summarise(episodes: OnlineEpisodes) -> dict:
   """Success rate with its 95% Wilson interval; attempts per success (mean, 95% Student-t
-  interval of the mean); the final error; how far the object tip sat from its nominal place
-  under the hand (it slides in the compliant grasp); how many attempts had a sample,
-  slipped, blew up."""
+  interval of the mean, clipped to [1, the attempt limit]); the final error; how far the
+  object tip sat from its nominal place under the hand (it slides in the compliant grasp);
+  how many attempts had a sample, slipped, blew up."""
   success = np.asarray(episodes.success, bool)
   attempts = np.asarray(episodes.attempts)
   made = np.isfinite(np.asarray(episodes.offset)[..., 0])
   n, s = len(success), int(success.sum())
   won = attempts[success]
+  # a count of attempts lies in [1, max attempts]: the t interval of few successes does not
+  low, high = mean_interval(won)
+  slots = np.asarray(episodes.offset).shape[1]
   return {"episodes": n, "successes": s, "success_rate": s / n if n else float("nan"),
           "success_ci95": list(wilson_interval(s, n)),
           "attempts_per_success": float(won.mean()) if s else float("nan"),
-          "attempts_per_success_ci95": list(mean_interval(won)),
+          "attempts_per_success_ci95": [float(np.clip(low, 1, slots)),
+                                        float(np.clip(high, 1, slots))],
           "attempts_mean": float(attempts.mean()) if n else float("nan"),
           "final_error_mm_median": float(np.median(np.asarray(episodes.final_error)))
           if n else float("nan"),

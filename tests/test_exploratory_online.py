@@ -157,11 +157,17 @@ def test_the_summary_intervals_by_hand():
   # Wilson, z = 1.96, p = 3/4, n = 4: (p + z^2/2n) / (1 + z^2/n) -+ z sqrt(p(1-p)/n +
   # z^2/4n^2) / (1 + z^2/n) = 0.62753 -+ 0.32691
   assert s["success_ci95"] == pytest.approx([0.30064, 0.95445], abs=1e-4)
-  # attempts 2, 3, 4: mean 3, sd 1, t(0.975, 2) = 4.3027: 3 -+ 4.3027 / sqrt(3)
+  # attempts 2, 3, 4: mean 3, sd 1, t(0.975, 2) = 4.3027: 3 -+ 4.3027 / sqrt(3) = [0.51586,
+  # 5.48414], the low end clipped to 1 attempt
   assert s["attempts_per_success"] == 3.0
-  assert s["attempts_per_success_ci95"] == pytest.approx([0.51586, 5.48414], abs=1e-4)
+  assert s["attempts_per_success_ci95"] == pytest.approx([1.0, 5.48414], abs=1e-4)
   assert s["attempts_made"] == 80 and s["attempts_sampled"] == 80
   assert s["tip_drift_mm_median"] == pytest.approx(0.3 * np.sqrt(2))
+  # two successes at 2 and 20 attempts: 11 -+ 12.706 * 12.728 / sqrt(2) = [-103.4, 125.4],
+  # clipped to what a count of attempts can be, [1, 20]
+  two = online.summarise(dataclasses.replace(
+      episodes, success=np.array([True, False, False, True]), attempts=np.array([2, 20, 20, 20])))
+  assert two["attempts_per_success"] == 11.0 and two["attempts_per_success_ci95"] == [1.0, 20.0]
 
 
 @pytest.mark.parametrize("field, value, message", [
