@@ -296,51 +296,59 @@ def evaluate_tameso(config, names: list[str], timings: dict, on_variant=None) ->
     key = variant_key(config, name, fingerprint, database_files, query_files)
     stored = stored_variant(config, name, key)
     if stored is not None:
-      out["variants"][name], out["errors"][name] = stored
       print(f"[eval_retrieval] tameso/{name}: kept the result in "
             f"{_variant_paths(config, name)[0]}, computed on the same data and settings "
             "(delete it to compute it again)")
-      _print_variant(name, out["variants"][name])
-      if on_variant:
-        on_variant(out)
-      continue
-    what = {"naive": f"naive concatenation of H = {h} windows (no training)",
-            "autoencoder": f"train the unmasked autoencoder (H = {h}) into {cfg.workdir}, "
-                           "then retrieve",
-            "masked": f"train the masked encoder (H = {h}, w = ({cfg.model.w_ft}, "
-                      f"{cfg.model.w_arm}, {cfg.model.w_grip})) into {cfg.workdir}, then "
-                      "retrieve"}[variant.kind]
-    with stage("eval_retrieval", f"tameso/{name}", timings, what=what):
-      db_windows = retrieval_eval.every_step_windows(database, h, t.pad)
-      q_windows = retrieval_eval.every_step_windows(queries, h, t.pad)
-      db_index, q_index = np.arange(len(db_windows["step"])), np.arange(len(q_windows["step"]))
-      training = None
-      if variant.kind == "naive":
-        fn = jax.jit(lambda _, batch: retrieval_eval.naive_features(batch))
-        params = None
-        stats = trajectory_windows.normaliser(window_files.load_windows(database_files, h, t.pad))
-      else:
-        training, _ = masked_job.train_and_evaluate(cfg, progress=config.progress)
-        model = mte.from_config(cfg.model)
-        fn = jax.jit(lambda p, batch: mte.represent(model, p, batch))
-        params, stats = masked_job.load_trained(cfg.workdir)
-      keys = _encode(fn, params, db_windows, db_index, stats)
-      query = _encode(fn, params, q_windows, q_index, stats)
-      predicted = retrieval_eval.nearest_action(jnp.asarray(query), jnp.asarray(keys),
-                                                jnp.asarray(db_windows["target"]))
-      position, rotation = retrieval_eval.action_errors(
-          predicted, jnp.asarray(q_windows["target"]), position_scale, rotation_scale)
-      out["variants"][name] = {
-          "window": h, "weights": [cfg.model.w_ft, cfg.model.w_arm, cfg.model.w_grip],
-          "kind": variant.kind, "feature_dim": int(keys.shape[1]), "query_steps": int(len(q_index)),
-          "database_steps": int(len(db_index)), "training": training,
-          "position_mm": _summary(position), "rotation_deg": _summary(rotation)}
-      out["errors"][name] = (np.asarray(position), np.asarray(rotation))
-      store_variant(config, name, key, out["variants"][name], out["errors"][name])
-      _print_variant(name, out["variants"][name])
+    else:
+      what = {"naive": f"naive concatenation of H = {h} windows (no training)",
+              "autoencoder": f"train the unmasked autoencoder (H = {h}) into {cfg.workdir}, "
+                             "then retrieve",
+              "masked": f"train the masked encoder (H = {h}, w = ({cfg.model.w_ft}, "
+                        f"{cfg.model.w_arm}, {cfg.model.w_grip})) into {cfg.workdir}, then "
+                        "retrieve"}[variant.kind]
+      with stage("eval_retrieval", f"tameso/{name}", timings, what=what):
+        stored = _retrieve(config, name, cfg, database, queries, database_files,
+                           (position_scale, rotation_scale))
+      store_variant(config, name, key, *stored)
+    out["variants"][name], out["errors"][name] = stored
+    _print_variant(name, out["variants"][name])
     if on_variant:
       on_variant(out)
   return out
+
+
+def _retrieve(config, name: str, cfg, database: list[dict], queries: list[dict],
+              database_files: list[str], scales: tuple[float, float]):
+  """(result, (position errors [Q], rotation errors [Q])) of TaMeSo-bot variant `name`:
+  its encoder (`cfg`, trained or resumed; none for naive) over every step of the database
+  and the queries, k = 1 retrieval."""
+  t, variant = config.tameso, TAMESO_VARIANTS[name]
+  h = tameso_window(config, name)
+  db_windows = retrieval_eval.every_step_windows(database, h, t.pad)
+  q_windows = retrieval_eval.every_step_windows(queries, h, t.pad)
+  db_index, q_index = np.arange(len(db_windows["step"])), np.arange(len(q_windows["step"]))
+  training = None
+  if variant.kind == "naive":
+    fn = jax.jit(lambda _, batch: retrieval_eval.naive_features(batch))
+    params = None
+    stats = trajectory_windows.normaliser(window_files.load_windows(database_files, h, t.pad))
+  else:
+    training, _ = masked_job.train_and_evaluate(cfg, progress=config.progress)
+    model = mte.from_config(cfg.model)
+    fn = jax.jit(lambda p, batch: mte.represent(model, p, batch))
+    params, stats = masked_job.load_trained(cfg.workdir)
+  keys = _encode(fn, params, db_windows, db_index, stats)
+  query = _encode(fn, params, q_windows, q_index, stats)
+  predicted = retrieval_eval.nearest_action(jnp.asarray(query), jnp.asarray(keys),
+                                            jnp.asarray(db_windows["target"]))
+  position, rotation = retrieval_eval.action_errors(
+      predicted, jnp.asarray(q_windows["target"]), *scales)
+  result = {"window": h, "weights": [cfg.model.w_ft, cfg.model.w_arm, cfg.model.w_grip],
+            "kind": variant.kind, "feature_dim": int(keys.shape[1]),
+            "query_steps": int(len(q_index)), "database_steps": int(len(db_index)),
+            "training": training, "position_mm": _summary(position),
+            "rotation_deg": _summary(rotation)}
+  return result, (np.asarray(position), np.asarray(rotation))
 
 
 def _print_variant(name: str, result: dict) -> None:
